@@ -1,0 +1,156 @@
+"""Every default of the model in one place: a frozen, self-validating configuration.
+
+The names are MODEL.md's: ``width`` (W, columns between the grips), ``height`` (H, rows),
+``alpha`` and ``beta`` (central and non-central spring constants), ``strain`` (grip
+displacement, lattice units), ``a`` and ``x_sup`` (threshold distribution
+``p0(x) = a x^(a-1) / x_sup^a`` on ``[0, x_sup]``), ``eta`` (the field exponent of the
+extremal rule), ``boundary``, ``grips`` and ``interface``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+
+class QBMConfigError(ValueError):
+    """A model parameter is out of range or unknown; the message names it and what is allowed."""
+
+
+BOUNDARIES = ("periodic", "free")
+GRIPS = ("rigid", "affine")
+INTERFACES = ("node", "triangle")
+SOLVERS = ("auto", "direct", "woodbury", "cg")
+
+
+@dataclass(frozen=True)
+class QBMConfig:
+    """Parameters of one quenched-Born-model geometry and dynamics.
+
+    Parameters
+    ----------
+    width, height : int
+        Lattice columns ``W >= 3`` (between the grips) and rows ``H >= 2``; ``H`` even
+        for the periodic boundary.
+    alpha, beta : float
+        Central (``> 0``) and non-central (``>= 0``) spring constants.
+    strain : float
+        Displacement of the right grip, lattice units (``> 0``).
+    a, x_sup : float
+        Shape (``> 0``) and upper end (``> 0``) of the threshold distribution.
+    eta : float
+        Field exponent of ``y = x / V^(eta/2)`` (``>= 0``; ``0`` is invasion percolation).
+    boundary : {"periodic", "free"}
+        Vertical boundary condition.
+    grips : {"rigid", "affine"}
+        Rigid grips hold column 0 at 0 and column ``W-1`` at ``strain``; affine grips hold
+        every grip node at ``strain * p_x / (W - 1)``.
+    interface : {"node", "triangle"}
+        Growth interface: bonds sharing a node, or a triangle, with a broken bond.
+    solver : {"auto", "direct", "woodbury", "cg"}
+        Elastic solver; ``"auto"`` picks the fast exact one.
+    max_steps : int or None
+        Optional limit on the number of breaks after the seed bond.
+    cg_tol : float
+        Relative residual tolerance of the approximate ``"cg"`` solver (``0 < cg_tol < 1``).
+    cache_dir : str or None
+        Folder of the solver cache; ``None`` uses ``$QBM_CACHE_DIR`` or the per-user cache.
+    """
+
+    width: int = 64
+    height: int = 64
+    alpha: float = 1.0
+    beta: float = 0.5
+    strain: float = 0.5
+    a: float = 1.0
+    x_sup: float = 0.5
+    eta: float = 1.0
+    boundary: str = "periodic"
+    grips: str = "rigid"
+    interface: str = "node"
+    solver: str = "auto"
+    max_steps: int | None = None
+    cg_tol: float = 1e-8
+    cache_dir: str | None = None
+
+    def __post_init__(self) -> None:
+        _check_int("width", self.width, 3)
+        _check_int("height", self.height, 2)
+        _check_float("alpha", self.alpha, "> 0", lambda v: v > 0)
+        _check_float("beta", self.beta, ">= 0", lambda v: v >= 0)
+        _check_float("strain", self.strain, "> 0", lambda v: v > 0)
+        _check_float("a", self.a, "> 0", lambda v: v > 0)
+        _check_float("x_sup", self.x_sup, "> 0", lambda v: v > 0)
+        _check_float("eta", self.eta, ">= 0", lambda v: v >= 0)
+        _check_float("cg_tol", self.cg_tol, "in (0, 1)", lambda v: 0 < v < 1)
+        _check_choice("boundary", self.boundary, BOUNDARIES)
+        _check_choice("grips", self.grips, GRIPS)
+        _check_choice("interface", self.interface, INTERFACES)
+        _check_choice("solver", self.solver, SOLVERS)
+        if self.boundary == "periodic" and self.height % 2:
+            raise QBMConfigError(
+                f"height={self.height}: the periodic boundary needs an even height "
+                "(the lattice repeats every two rows)"
+            )
+        if self.max_steps is not None:
+            _check_int("max_steps", self.max_steps, 0)
+        if self.cache_dir is not None and not isinstance(self.cache_dir, str):
+            raise QBMConfigError(f"cache_dir={self.cache_dir!r}: expected a path string or None")
+
+    @property
+    def zero_energy(self) -> float:
+        """Bond energies below this count as exactly zero (MODEL.md §4)."""
+        return 1e-24 * max(self.alpha, self.beta) * self.strain**2
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any]) -> QBMConfig:
+        """Build a config from a mapping, rejecting unknown keys by name."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise QBMConfigError(
+                f"unknown config key(s) {unknown}; valid keys are {sorted(known)}"
+            )
+        return cls(**dict(values))
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-JSON form of the config."""
+        return dataclasses.asdict(self)
+
+    def replace(self, **changes: Any) -> QBMConfig:
+        """A copy with some fields changed (validated, unknown keys rejected)."""
+        values = self.to_dict()
+        unknown = sorted(set(changes) - set(values))
+        if unknown:
+            raise QBMConfigError(
+                f"unknown config key(s) {unknown}; valid keys are {sorted(values)}"
+            )
+        values.update(changes)
+        return QBMConfig(**values)
+
+
+def _check_int(name: str, value: Any, minimum: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer):
+        raise QBMConfigError(f"{name}={value!r}: expected an integer >= {minimum}")
+    if value < minimum:
+        raise QBMConfigError(f"{name}={value}: must be an integer >= {minimum}")
+
+
+def _check_float(name: str, value: Any, allowed: str, ok: Any) -> None:
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise QBMConfigError(f"{name}={value!r}: expected a finite number {allowed}")
+    if not math.isfinite(float(value)):
+        raise QBMConfigError(f"{name}={value}: must be a finite number {allowed}")
+    if not ok(float(value)):
+        raise QBMConfigError(f"{name}={value}: must be {allowed}")
+
+
+def _check_choice(name: str, value: Any, choices: tuple[str, ...]) -> None:
+    if value not in choices:
+        raise QBMConfigError(f"{name}={value!r}: must be one of {list(choices)}")
+

@@ -1,0 +1,246 @@
+"""Extremal dynamics of MODEL.md §4: the growth interface, ``log y``, breaking, stopping.
+
+A :class:`Simulation` is one realization: a lattice, its thresholds, the set of broken
+bonds and an elastic solver. ``step()`` breaks the interface bond with the smallest
+``log y = log x - (eta/2) log V``; ``break_bond(b)`` breaks any given interface bond (the
+hook a learned policy uses). Nothing here knows about reinforcement learning.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.csgraph as csgraph
+
+from qbm_env.config import QBMConfig, QBMConfigError
+from qbm_env.disorder import check_z, draw_z, log_threshold
+from qbm_env.elastic import ElasticSolver, make_solver
+from qbm_env.lattice import Lattice, build_lattice
+
+STOP_REASONS = ("disconnected", "unloaded", "max_steps")
+
+
+class InvalidBondError(ValueError):
+    """A bond that is not on the growth interface was asked to break."""
+
+
+@dataclass
+class History:
+    """What every step recorded (one entry per break after the seed bond).
+
+    ``energy`` is the elastic energy of the state in which the bond was chosen, NaN when
+    ``eta = 0`` (no elastic solve is made then).
+    """
+
+    broken: list[int] = field(default_factory=list)
+    logy_min: list[float] = field(default_factory=list)
+    energy: list[float] = field(default_factory=list)
+    interface_size: list[int] = field(default_factory=list)
+
+
+class Simulation:
+    """One realization of the quenched Born model.
+
+    Parameters
+    ----------
+    config : QBMConfig
+        Geometry, elasticity, disorder and dynamics parameters.
+    seed : int, optional
+        Seed of ``numpy.random.default_rng``; ``z = 1 - rng.random(n_bonds)`` is drawn first.
+    z : array_like, optional
+        Explicit uniform variates in ``(0, 1]``, one per bond in canonical order (instead of
+        ``seed``).
+    rng : numpy.random.Generator, optional
+        A generator to draw ``z`` from (the env passes its own ``np_random``).
+    solver : ElasticSolver, optional
+        A solver instance to use instead of ``config.solver``.
+    track_interface_history : bool
+        Keep, per bond, whether it was on the interface at some step where a bond was
+        chosen (needed by the acceptance profile).
+    """
+
+    def __init__(
+        self,
+        config: QBMConfig,
+        seed: int | None = None,
+        z: np.ndarray | None = None,
+        rng: np.random.Generator | None = None,
+        solver: ElasticSolver | None = None,
+        track_interface_history: bool = True,
+    ) -> None:
+        if not isinstance(config, QBMConfig):
+            raise QBMConfigError(f"config={config!r}: expected a QBMConfig")
+        given = [name for name, v in (("seed", seed), ("z", z), ("rng", rng)) if v is not None]
+        if len(given) != 1:
+            raise QBMConfigError(
+                f"give exactly one of seed, z or rng to make a realization (got {given or 'none'})"
+            )
+        self.config = config
+        self.lattice: Lattice = build_lattice(config.width, config.height, config.boundary)
+        n_b = self.lattice.n_bonds
+        self.seed = seed
+        if z is not None:
+            self.z = check_z(z, n_b)
+        else:
+            self.z = draw_z(rng if rng is not None else seed, n_b)  # type: ignore[arg-type]
+        self.log_x = log_threshold(self.z, config.a, config.x_sup)
+        # eta = 0 is invasion percolation: the field plays no part, so no solver at all.
+        self.solver: ElasticSolver | None
+        if config.eta == 0:
+            self.solver = None
+        else:
+            self.solver = solver if solver is not None else make_solver(self.lattice, config)
+        self.broken = np.zeros(n_b, dtype=bool)
+        self.on_interface = np.zeros(n_b, dtype=bool)
+        self.ever_on_interface = np.zeros(n_b, dtype=bool) if track_interface_history else None
+        self.order: list[int] = []
+        self.history = History()
+        self.stop_reason: str | None = None
+        self._rows_cut = np.zeros(self.lattice.height, dtype=bool)
+        self._logy_cache: np.ndarray | None = None
+        self._break(self.lattice.seed_bond)
+        self._check_stop()
+
+    # ----------------------------------------------------------------- state queries
+    @property
+    def done(self) -> bool:
+        """True once the run has stopped (``stop_reason`` says why)."""
+        return self.stop_reason is not None
+
+    @property
+    def n_broken(self) -> int:
+        """Broken bonds so far, the seed bond included."""
+        return len(self.order)
+
+    @property
+    def n_steps(self) -> int:
+        """Breaks made by the dynamics (the seed bond excluded)."""
+        return len(self.order) - 1
+
+    @property
+    def interface(self) -> np.ndarray:
+        """Interface bond indices, increasing."""
+        return np.flatnonzero(self.on_interface)
+
+    def bond_energy(self, bonds: np.ndarray | None = None) -> np.ndarray:
+        """Elastic energy ``V`` of the given bonds (default: the interface) in equilibrium."""
+        bonds = self.interface if bonds is None else np.asarray(bonds, dtype=np.int64)
+        if self.solver is None:
+            raise RuntimeError("eta = 0 makes no elastic solve; bond energies are not computed")
+        return self.solver.bond_energy(bonds)
+
+    def log_threshold(self, bonds: np.ndarray | None = None) -> np.ndarray:
+        """``log x`` of the given bonds (default: the interface)."""
+        return self.log_x[self.interface if bonds is None else bonds]
+
+    def log_y(self) -> np.ndarray:
+        """``log y = log x - (eta/2) log V`` of every interface bond; ``+inf`` where V = 0."""
+        if self._logy_cache is None:
+            bonds = self.interface
+            logy = self.log_x[bonds].copy()
+            if self.solver is not None:
+                V = self.solver.bond_energy(bonds)
+                loaded = V >= self.config.zero_energy
+                logy[loaded] -= 0.5 * self.config.eta * np.log(V[loaded])
+                logy[~loaded] = np.inf
+            self._logy_cache = logy
+        return self._logy_cache
+
+    def extremal_bond(self) -> int:
+        """The interface bond with the smallest ``log y`` (ties: lowest index); -1 if none."""
+        logy = self.log_y()
+        if len(logy) == 0 or not np.isfinite(logy).any():
+            return -1
+        return int(self.interface[int(np.argmin(logy))])
+
+    def elastic_energy(self) -> float:
+        """Total elastic energy of the current equilibrium (NaN when ``eta = 0``)."""
+        return float("nan") if self.solver is None else self.solver.elastic_energy()
+
+    # ----------------------------------------------------------------- dynamics
+    def step(self) -> int:
+        """Break the extremal bond and return it."""
+        return self.break_bond(None)
+
+    def break_bond(self, bond: int | None) -> int:
+        """Break ``bond`` (an interface bond) or, with ``None``, the extremal one.
+
+        Records the step, then checks the stop conditions of MODEL.md §4 in the order
+        ``disconnected``, ``unloaded`` (no interface bond with finite ``y``; this solves the
+        equilibrium that the next step needs anyway), ``max_steps``. Returns the bond broken.
+
+        Raises
+        ------
+        InvalidBondError
+            If the run has stopped, or ``bond`` is not on the interface.
+        """
+        if self.done:
+            raise InvalidBondError(f"the run has stopped ({self.stop_reason}); reset it first")
+        if bond is not None and not (
+            0 <= int(bond) < self.lattice.n_bonds and self.on_interface[int(bond)]
+        ):
+            raise InvalidBondError(f"bond {bond} is not on the growth interface")
+        logy = self.log_y()
+        if bond is None:
+            bond = int(self.interface[int(np.argmin(logy))])
+        self.history.logy_min.append(float(logy.min()))
+        self.history.energy.append(self.elastic_energy())
+        self.history.interface_size.append(int(len(logy)))
+        if self.ever_on_interface is not None:
+            self.ever_on_interface |= self.on_interface
+        self._break(int(bond))
+        self.history.broken.append(int(bond))
+        self._check_stop()
+        return int(bond)
+
+    def run(self, progress: Callable[[Simulation], None] | None = None) -> Simulation:
+        """Step until the run stops; ``progress(sim)`` is called after every step."""
+        while not self.done:
+            self.step()
+            if progress is not None:
+                progress(self)
+        return self
+
+    # ----------------------------------------------------------------- internals
+    def _break(self, bond: int) -> None:
+        lat = self.lattice
+        self.broken[bond] = True
+        self.on_interface[bond] = False
+        self.order.append(bond)
+        nb = lat.bond_neighbours(bond, self.config.interface)
+        nb = nb[~self.broken[nb] & lat.breakable[nb]]
+        self.on_interface[nb] = True
+        if lat.bond_slot[lat.bonds[bond, 0], 0] == bond:
+            self._rows_cut[lat.bonds[bond, 0] // lat.width] = True
+        if self.solver is not None:
+            self.solver.on_break(bond)
+        self._logy_cache = None
+
+    def _check_stop(self) -> None:
+        if self._disconnected():
+            self.stop_reason = "disconnected"
+        elif not np.isfinite(self.log_y()).any():
+            self.stop_reason = "unloaded"
+        elif self.config.max_steps is not None and self.n_steps >= self.config.max_steps:
+            self.stop_reason = "max_steps"
+
+    def _disconnected(self) -> bool:
+        """No path of intact bonds joins the grips (checked only once every row is cut)."""
+        # Each row is a path of horizontal bonds between the grips, so a separating crack
+        # must have broken a horizontal bond in every row.
+        if not self._rows_cut.all():
+            return False
+        lat = self.lattice
+        b = lat.bonds[~self.broken]
+        n = lat.n_nodes
+        graph = sp.coo_matrix((np.ones(len(b), dtype=np.int8), (b[:, 0], b[:, 1])), shape=(n, n))
+        _, label = csgraph.connected_components(graph, directed=False)
+        return not np.isin(label[lat.grip == -1], label[lat.grip == 1]).any()
+
+
+def run_realization(config: QBMConfig, seed: int | None = None, z: np.ndarray | None = None) -> Simulation:
+    """Build a simulation and run it to its stop."""
+    return Simulation(config, seed=seed, z=z).run()

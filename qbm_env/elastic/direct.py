@@ -1,0 +1,101 @@
+"""The reference solver: assemble the stiffness of the intact bonds and solve it from scratch.
+
+Every call after a break rebuilds the sparse stiffness, eliminates the grips and the pieces
+cut off from both grips, and factorises the rest with SuperLU. It is slow (a fresh
+factorisation per step) and plain, which is what a reference should be.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.csgraph as csgraph
+import scipy.sparse.linalg as spla
+
+from qbm_env.elastic.base import ElasticSolver
+from qbm_env.elastic.stiffness import bond_energy_of, stiffness_matrix
+from qbm_env.lattice import Lattice
+
+# Tikhonov shift (relative to alpha) for the beta = 0 system; it only preconditions the
+# refinement below and does not enter the answer (see _solve_semidefinite).
+_SHIFT = 1e-8
+_MAX_REFINE = 60
+
+
+def attached_nodes(lattice: Lattice, intact: np.ndarray) -> np.ndarray:
+    """Nodes joined by intact bonds to a grip node (the rest form loose pieces)."""
+    b = lattice.bonds[intact]
+    n = lattice.n_nodes
+    graph = sp.coo_matrix((np.ones(len(b), dtype=np.int8), (b[:, 0], b[:, 1])), shape=(n, n))
+    _, label = csgraph.connected_components(graph, directed=False)
+    return np.isin(label, np.unique(label[lattice.grip != 0]))
+
+
+class DirectSolver(ElasticSolver):
+    """Sparse direct solve of the whole system after every break (the reference)."""
+
+    name = "direct"
+
+    def on_break(self, bond: int) -> None:
+        super().on_break(bond)
+        self._u: np.ndarray | None = None
+
+    def displacement(self) -> np.ndarray:
+        """Node displacements ``u`` (n_nodes, 2) of one minimiser; loose pieces at rest."""
+        if getattr(self, "_u", None) is None:
+            self._u = self._solve()
+        assert self._u is not None
+        return self._u
+
+    def bond_energy(self, bonds: np.ndarray) -> np.ndarray:
+        bonds = np.asarray(bonds, dtype=np.int64)
+        V = bond_energy_of(self.lattice, self.blocks, self.displacement(), bonds)
+        V[~self.intact[bonds]] = 0.0
+        return V
+
+    def elastic_energy(self) -> float:
+        return 0.5 * float(self.bond_energy(np.flatnonzero(self.intact)).sum())
+
+    def _solve(self) -> np.ndarray:
+        lat = self.lattice
+        free_node = attached_nodes(lat, self.intact) & (lat.grip == 0)
+        free = np.flatnonzero(np.repeat(free_node, 2))
+        K = stiffness_matrix(lat, self.blocks, self.intact)
+        u = self.u_grip.copy().ravel()
+        f = -(K @ u)[free]
+        u[free] = 0.0
+        if len(free):
+            Kff = K[free][:, free].tocsc()
+            if self.config.beta > 0:
+                # With beta > 0 every bond block is positive definite, so the stiffness of
+                # the nodes attached to a grip is symmetric positive definite.
+                u[free] = spla.splu(Kff, permc_spec="MMD_AT_PLUS_A").solve(f)
+            else:
+                u[free] = _solve_semidefinite(Kff, f, _SHIFT * self.config.alpha)
+        return u.reshape(-1, 2)
+
+
+def _solve_semidefinite(K: sp.csc_matrix, f: np.ndarray, shift: float) -> np.ndarray:
+    """A solution of ``K u = f`` for symmetric PSD ``K`` with ``f`` in its range.
+
+    Iterated Tikhonov: ``u <- u + (K + shift I)^-1 (f - K u)`` from ``u = 0``. Every residual
+    lies in range(K), which ``(K + shift I)^-1`` maps into itself, so the iterates converge to
+    the minimum-norm solution; on an eigenvalue ``lam > 0`` the error shrinks by
+    ``shift / (lam + shift)`` per pass. The loop runs until the residual stops falling, so
+    the answer is the solution to round-off whatever ``shift`` is. Floppy mechanisms
+    (beta = 0) are the null space of ``K``: they carry no bond energy, so the bond energies
+    are those of every minimiser.
+    """
+    lu = spla.splu(K + shift * sp.identity(K.shape[0], format="csc"), permc_spec="MMD_AT_PLUS_A")
+    u = np.zeros_like(f)
+    r = f.copy()
+    norm = np.linalg.norm(r)
+    for _ in range(_MAX_REFINE):
+        step = lu.solve(r)
+        u_new = u + step
+        r_new = f - K @ u_new
+        norm_new = np.linalg.norm(r_new)
+        if norm_new >= norm:
+            break
+        u, r, norm = u_new, r_new, norm_new
+    return u

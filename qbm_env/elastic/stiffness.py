@@ -1,0 +1,70 @@
+"""The Born Hamiltonian of MODEL.md §2 as sparse matrices: bond blocks, stiffness, grips.
+
+Node ``i`` owns degrees of freedom ``2i`` (x) and ``2i + 1`` (y). A bond with unit vector
+``r`` and deformation ``d = u_i - u_j`` stores ``V = d^T A d`` with
+``A = alpha r r^T + beta t t^T`` (``t`` = ``r`` turned by 90 degrees), positive
+semi-definite for every ``alpha, beta >= 0``. The total energy is ``E = 1/2 sum V``, so the
+stiffness (Hessian of ``E``) gets ``[[A, -A], [-A, A]]`` per intact bond.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from qbm_env.config import QBMConfig
+from qbm_env.lattice import Lattice
+
+
+def bond_blocks(lattice: Lattice, alpha: float, beta: float) -> np.ndarray:
+    """The ``2 x 2`` matrices ``A_b = alpha r r^T + beta t t^T``, shape (n_bonds, 2, 2)."""
+    r = lattice.unit
+    t = np.column_stack([-r[:, 1], r[:, 0]])
+    return alpha * r[:, :, None] * r[:, None, :] + beta * t[:, :, None] * t[:, None, :]
+
+
+def stiffness_matrix(lattice: Lattice, blocks: np.ndarray, intact: np.ndarray) -> sp.csr_matrix:
+    """Stiffness ``K`` (2 n_nodes square, symmetric PSD) of the bonds where ``intact`` is True."""
+    b = np.flatnonzero(intact)
+    i, j = lattice.bonds[b, 0], lattice.bonds[b, 1]
+    A = blocks[b]
+    comp = np.arange(2)
+    # dof index grids per bond: rows (2 x 2) for each of the four node pairings
+    rows, cols, vals = [], [], []
+    for p, q, sign in ((i, i, 1.0), (j, j, 1.0), (i, j, -1.0), (j, i, -1.0)):
+        rows.append((2 * p[:, None, None] + comp[None, :, None]).repeat(2, axis=2))
+        cols.append((2 * q[:, None, None] + comp[None, None, :]).repeat(2, axis=1))
+        vals.append(sign * A)
+    n = 2 * lattice.n_nodes
+    K = sp.coo_matrix(
+        (
+            np.concatenate([v.ravel() for v in vals]),
+            (np.concatenate([r.ravel() for r in rows]), np.concatenate([c.ravel() for c in cols])),
+        ),
+        shape=(n, n),
+    ).tocsr()
+    K.sum_duplicates()
+    return K
+
+
+def grip_displacement(lattice: Lattice, config: QBMConfig) -> np.ndarray:
+    """Prescribed displacement of every node, shape (n_nodes, 2); zero off the grips.
+
+    ``rigid``: column 0 at ``(0, 0)``, column ``W-1`` at ``(strain, 0)``. ``affine``: every grip
+    node at ``(strain * p_x / (W - 1), 0)``.
+    """
+    u = np.zeros((lattice.n_nodes, 2))
+    on_grip = lattice.grip != 0
+    if config.grips == "rigid":
+        u[lattice.grip == 1, 0] = config.strain
+    else:
+        u[on_grip, 0] = config.strain * lattice.node_pos[on_grip, 0] / (lattice.width - 1)
+    return u
+
+
+def bond_energy_of(
+    lattice: Lattice, blocks: np.ndarray, u: np.ndarray, bonds: np.ndarray
+) -> np.ndarray:
+    """``V_b = d^T A_b d`` with ``d = u_i - u_j`` for the given bonds (u of shape (n_nodes, 2))."""
+    d = u[lattice.bonds[bonds, 0]] - u[lattice.bonds[bonds, 1]]
+    return np.einsum("bi,bij,bj->b", d, blocks[bonds], d)
