@@ -1,0 +1,137 @@
+"""The ``qbm`` command: ``qbm run`` (one crack), ``qbm bench`` (solvers), ``qbm experiment``.
+
+Bad input exits with status 2 and a one-line message naming the parameter; no traceback.
+Subcommands other than ``run`` live next to what they drive and are imported only when used.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from qbm_env.config import QBMConfig, QBMConfigError
+
+# name -> module exposing ``configure_parser(parser)`` and ``run_from_args(args) -> int``
+SUBCOMMANDS = {
+    "bench": ("qbm_env.bench", "error and run time of every elastic solver"),
+    "experiment": ("qbm_env.experiment.cli", "ensembles, named studies and their summaries"),
+}
+
+_MODEL_OPTIONS = (
+    ("width", int, "W, columns between the grips (>= 3)"),
+    ("height", int, "H, rows (>= 2, even when periodic)"),
+    ("eta", float, "field exponent (>= 0; 0 = invasion percolation)"),
+    ("a", float, "threshold distribution shape (> 0)"),
+    ("beta", float, "non-central spring constant (>= 0)"),
+    ("alpha", float, "central spring constant (> 0)"),
+    ("strain", float, "grip displacement (> 0)"),
+    ("x_sup", float, "largest threshold (> 0)"),
+    ("boundary", str, "periodic | free"),
+    ("grips", str, "rigid | affine"),
+    ("interface", str, "node | triangle"),
+    ("solver", str, "auto | direct | woodbury | cg"),
+    ("max_steps", int, "optional limit on breaks after the seed"),
+)
+
+
+def add_model_options(parser: argparse.ArgumentParser) -> None:
+    """Options ``--width ... --max-steps`` for every field of :class:`QBMConfig`."""
+    defaults = QBMConfig()
+    group = parser.add_argument_group("model parameters (MODEL.md)")
+    for name, kind, text in _MODEL_OPTIONS:
+        default = getattr(defaults, name)
+        group.add_argument(
+            "--" + name.replace("_", "-"),
+            dest=name,
+            type=kind,
+            default=None,
+            help=f"{text} [default: {default}]",
+        )
+
+
+def config_from_args(args: argparse.Namespace) -> QBMConfig:
+    """The config that the model options on the command line describe."""
+    given = {name: getattr(args, name) for name, _, _ in _MODEL_OPTIONS}
+    return QBMConfig(**{k: v for k, v in given.items() if v is not None})
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from qbm_env.dynamics import Simulation
+    from qbm_env.io import crack_record, save_json
+    from qbm_env.progress import Progress
+
+    config = config_from_args(args)
+    out = Path(args.out)
+    t0 = time.perf_counter()
+    sim = Simulation(config, seed=args.seed)
+    bar = Progress(total=None, label=f"qbm run {config.width}x{config.height}", enabled=not args.quiet)
+    sim.run(progress=lambda s: bar.update(s.n_broken, f"broken {s.n_broken}"))
+    bar.close()
+    elapsed = time.perf_counter() - t0
+    save_json(crack_record(sim), out / "crack.json")
+    wrote = [str(out / "crack.json")]
+    if not args.no_picture:
+        try:
+            from qbm_env.plot import save_crack_picture
+        except ImportError as exc:
+            print(f"qbm run: no picture ({exc})", file=sys.stderr)
+        else:
+            save_crack_picture(sim, out / "crack.png")
+            wrote.append(str(out / "crack.png"))
+    print(
+        f"{sim.stop_reason}: {sim.n_broken} broken bonds after {sim.n_steps} steps "
+        f"in {elapsed:.2f} s; wrote {', '.join(wrote)}"
+    )
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="qbm", description="Quenched Born model of fracture (see MODEL.md)."
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="grow one crack to breakdown; write crack.json and crack.png")
+    add_model_options(run)
+    run.add_argument("--seed", type=int, default=0, help="realization seed [default: 0]")
+    run.add_argument("--out", default="out", help="output folder [default: out]")
+    run.add_argument("--no-picture", action="store_true", help="skip crack.png")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.set_defaults(handler=_cmd_run)
+    for name, (module, text) in SUBCOMMANDS.items():
+        p = sub.add_parser(name, help=text)
+        try:
+            mod = importlib.import_module(module)
+        except ModuleNotFoundError as exc:
+            if exc.name is None or not module.startswith(exc.name):
+                raise
+            p.set_defaults(handler=lambda a, m=module: _missing(m))
+            continue
+        mod.configure_parser(p)
+        p.set_defaults(handler=mod.run_from_args)
+    return parser
+
+
+def _missing(module: str) -> int:
+    print(f"qbm: {module} is not available in this installation", file=sys.stderr)
+    return 2
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.handler(args))
+    except QBMConfigError as exc:
+        print(f"qbm {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"qbm {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
