@@ -49,7 +49,8 @@ class DirectSolver(ElasticSolver):
 
     def bond_energy(self, bonds: np.ndarray) -> np.ndarray:
         bonds = np.asarray(bonds, dtype=np.int64)
-        V = bond_energy_of(self.lattice, self.blocks, self.displacement(), bonds)
+        c = self.config
+        V = bond_energy_of(self.lattice, c.alpha, c.beta, self.displacement(), bonds)
         V[~self.intact[bonds]] = 0.0
         return V
 

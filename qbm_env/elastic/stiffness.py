@@ -63,8 +63,16 @@ def grip_displacement(lattice: Lattice, config: QBMConfig) -> np.ndarray:
 
 
 def bond_energy_of(
-    lattice: Lattice, blocks: np.ndarray, u: np.ndarray, bonds: np.ndarray
+    lattice: Lattice, alpha: float, beta: float, u: np.ndarray, bonds: np.ndarray
 ) -> np.ndarray:
-    """``V_b = d^T A_b d`` with ``d = u_i - u_j`` for the given bonds (u of shape (n_nodes, 2))."""
+    """``V_b = alpha (d.r)^2 + beta (d.t)^2`` with ``d = u_i - u_j`` (u of shape (n_nodes, 2)).
+
+    Computed from the projections, not as ``d^T A d``: the quadratic form loses
+    ``eps * |d|^2`` to cancellation, far above the zero-energy floor of MODEL.md §4 when a
+    stress-free bond is displaced as a whole, while the projections stay exact to round-off.
+    """
     d = u[lattice.bonds[bonds, 0]] - u[lattice.bonds[bonds, 1]]
-    return np.einsum("bi,bij,bj->b", d, blocks[bonds], d)
+    r = lattice.unit[bonds]
+    along = d[:, 0] * r[:, 0] + d[:, 1] * r[:, 1]
+    across = d[:, 1] * r[:, 0] - d[:, 0] * r[:, 1]
+    return alpha * along**2 + beta * across**2

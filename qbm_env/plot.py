@@ -1,0 +1,88 @@
+"""Pictures of cracks (matplotlib, the ``plot`` extra; imported only when a picture is made)."""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import numpy as np
+
+from qbm_env.dynamics import Simulation
+from qbm_env.lattice import Lattice
+
+
+def new_figure(figsize: tuple[float, float]) -> Any:
+    """A matplotlib ``Figure`` that needs no display (no pyplot state)."""
+    try:
+        from matplotlib.figure import Figure
+    except ImportError as exc:
+        raise ImportError("pictures need matplotlib: pip install 'qbm_env[plot]'") from exc
+    return Figure(figsize=figsize)
+
+
+def bond_segments(lattice: Lattice, bonds: np.ndarray) -> np.ndarray:
+    """Line segments ``(n, 2, 2)`` of the given bonds; a seam bond is drawn as two half bonds."""
+    bonds = np.asarray(bonds, dtype=np.int64)
+    p = lattice.node_pos[lattice.bonds[bonds, 0]]
+    q = lattice.node_pos[lattice.bonds[bonds, 1]]
+    seam = lattice.seam[bonds]
+    whole = np.stack([p[~seam], q[~seam]], axis=1)
+    u = lattice.unit[bonds[seam]]
+    lower = np.stack([p[seam], p[seam] + 0.5 * u], axis=1)
+    upper = np.stack([q[seam] - 0.5 * u, q[seam]], axis=1)
+    return np.concatenate([whole, lower, upper])
+
+
+def draw_crack(
+    ax: Any,
+    lattice: Lattice,
+    bonds: np.ndarray,
+    color: str = "crimson",
+    linewidth: float = 1.6,
+    outline: bool = True,
+    label: str | None = None,
+) -> None:
+    """Draw bonds (a crack, its backbone, a path) on ``ax``, with the lattice outline and grips."""
+    from matplotlib.collections import LineCollection
+
+    if outline:
+        W, H = lattice.width, lattice.height
+        top = (H - 1) * np.sqrt(3) / 2
+        ax.add_patch(
+            _rectangle((0, 0), W - 0.5, top, edgecolor="0.6", facecolor="0.97", lw=0.8)
+        )
+        grip = lattice.node_pos[lattice.grip != 0]
+        ax.plot(grip[:, 0], grip[:, 1], ls="none", marker="s", ms=2.0, color="tab:blue")
+        ax.set_xlim(-1, W + 0.5)
+        ax.set_ylim(-1, top + 1)
+        ax.set_aspect("equal")
+        ax.set_axis_off()
+    ax.add_collection(
+        LineCollection(bond_segments(lattice, bonds), colors=color, linewidths=linewidth, label=label)
+    )
+
+
+def _rectangle(xy: tuple[float, float], w: float, h: float, **kw: Any) -> Any:
+    from matplotlib.patches import Rectangle
+
+    return Rectangle(xy, w, h, **kw)
+
+
+def save_crack_picture(sim: Simulation, path: str | os.PathLike[str]) -> None:
+    """Save a PNG of the crack of ``sim``: outline, grips (blue), broken bonds (red), seed (black)."""
+    lat = sim.lattice
+    scale = 8.0 / max(lat.width, lat.height * np.sqrt(3) / 2)
+    fig = new_figure(
+        (max(4.0, lat.width * scale), max(3.5, lat.height * np.sqrt(3) / 2 * scale + 0.6))
+    )
+    ax = fig.add_subplot()
+    draw_crack(ax, lat, np.asarray(sim.order[1:], dtype=np.int64))
+    draw_crack(ax, lat, np.asarray(sim.order[:1]), color="black", linewidth=3.0, outline=False)
+    c = sim.config
+    ax.set_title(
+        f"QBM {lat.width}x{lat.height} {lat.boundary}, eta={c.eta:g} a={c.a:g} beta={c.beta:g} "
+        f"seed={sim.seed}: {sim.n_broken} bonds, {sim.stop_reason}",
+        fontsize=9,
+    )
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)

@@ -1,0 +1,121 @@
+"""The direct reference solver against closed forms and a dense minimum-norm solve."""
+
+import warnings
+
+import numpy as np
+import pytest
+
+from qbm_env.config import QBMConfig
+from qbm_env.elastic.direct import DirectSolver
+from qbm_env.elastic.stiffness import bond_energy_of, stiffness_matrix
+from qbm_env.lattice import build_lattice
+
+
+@pytest.mark.parametrize("beta", [0.0, 0.5, 3.0])
+def test_affine_grips_periodic_give_the_homogeneous_field(beta):
+    cfg = QBMConfig(width=12, height=10, beta=beta, grips="affine", strain=0.3)
+    lat = build_lattice(12, 10, "periodic")
+    solver = DirectSolver(lat, cfg)
+    e = cfg.strain / (cfg.width - 1)
+    u = solver.displacement()
+    np.testing.assert_allclose(u[:, 0], e * lat.node_pos[:, 0], atol=1e-13)
+    np.testing.assert_allclose(u[:, 1], 0.0, atol=1e-13)
+    V = solver.bond_energy(np.arange(lat.n_bonds))
+    horizontal = lat.unit[:, 1] == 0
+    np.testing.assert_allclose(V[horizontal], cfg.alpha * e**2, rtol=1e-10)
+    np.testing.assert_allclose(V[~horizontal], (cfg.alpha / 16 + 3 * beta / 16) * e**2, rtol=1e-10)
+    assert solver.elastic_energy() == pytest.approx(0.5 * V.sum(), rel=1e-12)
+
+
+def test_rigid_grips_intact_field_is_affine_away_from_the_grips():
+    W, H = 40, 8
+    cfg = QBMConfig(width=W, height=H)
+    lat = build_lattice(W, H, "periodic")
+    u = DirectSolver(lat, cfg).displacement()
+    np.testing.assert_allclose(u[:, 1], 0.0, atol=1e-13)
+    # u_x is the same on every row pair and linear in x in the bulk (boundary layer near the grips)
+    x = lat.node_pos[:, 0]
+    bulk = (x > 10) & (x < W - 11)
+    slope, intercept = np.polyfit(x[bulk], u[bulk, 0], 1)
+    np.testing.assert_allclose(u[bulk, 0], slope * x[bulk] + intercept, atol=1e-6 * cfg.strain)
+    assert slope == pytest.approx(cfg.strain / (W - 1), rel=0.05)
+
+
+def _dense_min_norm_energies(lat, cfg, broken):
+    """Reference: dense minimum-norm least-squares solve of all free DOFs."""
+    solver = DirectSolver(lat, cfg)
+    intact = ~broken
+    K = stiffness_matrix(lat, solver.blocks, intact).toarray()
+    u = solver.u_grip.ravel().copy()
+    free = np.flatnonzero(np.repeat(lat.grip == 0, 2))
+    f = -(K @ u)[free]
+    sol, *_ = np.linalg.lstsq(K[np.ix_(free, free)], f, rcond=None)
+    u[free] = sol
+    V = bond_energy_of(lat, cfg.alpha, cfg.beta, u.reshape(-1, 2), np.arange(lat.n_bonds))
+    V[broken] = 0.0
+    return V
+
+
+@pytest.mark.parametrize("beta", [0.0, 0.5])
+@pytest.mark.parametrize("boundary", ["periodic", "free"])
+@pytest.mark.parametrize("fraction", [0.15, 0.35, 0.55])
+def test_loose_pieces_and_mechanisms_match_dense_min_norm(beta, boundary, fraction):
+    rng = np.random.default_rng(int(100 * fraction) + int(10 * beta))
+    for trial in range(6):
+        W = int(rng.integers(3, 9))
+        H = int(rng.integers(1, 5)) * 2
+        lat = build_lattice(W, H, boundary)
+        cfg = QBMConfig(width=W, height=H, beta=beta, boundary=boundary)
+        broken = (rng.random(lat.n_bonds) < fraction) & lat.breakable
+        solver = DirectSolver(lat, cfg)
+        for b in np.flatnonzero(broken):
+            solver.on_break(int(b))
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            V = solver.bond_energy(np.arange(lat.n_bonds))
+        ref = _dense_min_norm_energies(lat, cfg, broken)
+        assert np.isfinite(V).all() and (V >= 0).all()
+        scale = max(ref.max(), cfg.alpha * (cfg.strain / W) ** 2)
+        np.testing.assert_allclose(V, ref, rtol=0, atol=1e-9 * scale, err_msg=f"trial {trial}")
+        # stress-free bonds must fall below the zero floor, or the extremal rule sees them
+        assert (V[ref < 1e-20] < cfg.zero_energy).all()
+
+
+def test_cut_off_piece_carries_no_energy():
+    W, H = 8, 6
+    lat = build_lattice(W, H, "periodic")
+    cfg = QBMConfig(width=W, height=H)
+    solver = DirectSolver(lat, cfg)
+    node = 2 * W + 3  # an interior node: break all six of its bonds
+    around = np.flatnonzero((lat.bonds == node).any(axis=1))
+    assert len(around) == 6
+    for b in around:
+        solver.on_break(int(b))
+    V = solver.bond_energy(np.arange(lat.n_bonds))
+    assert (V[around] == 0).all()
+    assert np.isfinite(V).all() and V.max() > 0
+
+
+def test_beta_zero_dangling_node_and_collinear_pair():
+    """A node on one spring, and a node between two collinear springs, with beta = 0."""
+    W, H = 8, 6
+    lat = build_lattice(W, H, "periodic")
+    cfg = QBMConfig(width=W, height=H, beta=0.0)
+    solver = DirectSolver(lat, cfg)
+    dangling = 2 * W + 3
+    around = np.flatnonzero((lat.bonds == dangling).any(axis=1))
+    for b in around[1:]:
+        solver.on_break(int(b))
+    collinear = 4 * W + 3
+    keep = [lat.bond_slot[collinear, 0], lat.bond_slot[collinear - 1, 0]]
+    for b in np.flatnonzero((lat.bonds == collinear).any(axis=1)):
+        if b not in keep:
+            solver.on_break(int(b))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        V = solver.bond_energy(np.arange(lat.n_bonds))
+    assert V[around[0]] < cfg.zero_energy  # a dangling spring is stress-free
+    assert V[keep[0]] > 0 and V[keep[0]] == pytest.approx(V[keep[1]], rel=1e-9)
+    broken = ~solver.intact
+    ref = _dense_min_norm_energies(lat, cfg, broken)
+    np.testing.assert_allclose(V, ref, rtol=0, atol=1e-10 * ref.max())
