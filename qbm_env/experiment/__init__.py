@@ -1,0 +1,1 @@
+"""Ensembles of realizations, named studies, their summaries and plots (``qbm experiment``)."""

@@ -1,0 +1,418 @@
+"""Run ensembles of realizations: serially, on all local cores, or on a Dask cluster.
+
+A *parameter point* is a :class:`~qbm_env.config.QBMConfig`; realization ``i`` of a point
+uses seed ``i`` (``i = 0 .. N-1``), so every line of the results file can be reproduced by
+``qbm run --seed i`` with the same parameters (MODEL.md §3, §6). Each finished realization
+is appended at once to ``realizations.jsonl`` (see :mod:`qbm_env.experiment.store`) with its
+parameters, seed, measurements and CPU time; a resumed run skips the ``(point, seed)`` pairs
+already there.
+
+Local parallelism uses :class:`concurrent.futures.ProcessPoolExecutor` with the ``spawn``
+start method: each worker is a fresh interpreter that builds its own solvers (the fast
+solver's disk cache is a shared folder), started with one BLAS/OpenMP thread so that the
+workers do not oversubscribe the cores. A Dask cluster is used when a scheduler address is
+given (the ``dask`` extra, imported only then).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as _dt
+import json
+import math
+import multiprocessing
+import os
+import platform
+import socket
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import Future, ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from qbm_env.config import QBMConfig, QBMConfigError
+from qbm_env.experiment.store import LINE_FORMAT, ResultStore
+
+# Fields of QBMConfig that do not change what a realization is: they are recorded in every
+# line but left out of the point key, so that a run resumed with another exact solver or
+# cache folder continues the same ensemble. The approximate "cg" solver gets its own key.
+_NON_PHYSICS = ("solver", "cg_tol", "cache_dir")
+_EXACT_SOLVERS = ("auto", "direct", "woodbury")
+_FLOAT_FIELDS = ("alpha", "beta", "strain", "a", "x_sup", "eta")
+THREAD_VARIABLES = (
+    "OMP_NUM_THREADS",
+    "OPENBLAS_NUM_THREADS",
+    "MKL_NUM_THREADS",
+    "VECLIB_MAXIMUM_THREADS",
+    "NUMEXPR_NUM_THREADS",
+)
+# The measurements that need only the simulation itself (made here when qbm_env.measure
+# cannot be imported); "strength" also gives "log_strength".
+BASIC_METRICS = ("n_broken", "strength")
+
+
+def point_params(config: QBMConfig) -> dict[str, Any]:
+    """The physical parameters of a point: the config without solver and cache settings."""
+    params = {k: v for k, v in config.to_dict().items() if k not in _NON_PHYSICS}
+    for name in _FLOAT_FIELDS:
+        params[name] = float(params[name])
+    return params
+
+
+def point_key(config: QBMConfig) -> str:
+    """Canonical text that identifies a parameter point (equal for equal physics)."""
+    key = json.dumps(point_params(config), sort_keys=True, separators=(",", ":"))
+    if config.solver not in _EXACT_SOLVERS:
+        key += f"|{config.solver}:{config.cg_tol!r}"
+    return key
+
+
+def point_label(params: Mapping[str, Any]) -> str:
+    """A short human-readable name of a point, e.g. ``64x64 eta=1 a=1 beta=0.5``."""
+    text = f"{params['width']}x{params['height']} eta={params['eta']:g} a={params['a']:g}"
+    text += f" beta={params['beta']:g}"
+    defaults = point_params(QBMConfig())
+    for name in ("alpha", "strain", "x_sup", "boundary", "grips", "interface", "max_steps"):
+        if params.get(name) != defaults[name]:
+            value = params.get(name)
+            text += f" {name}={value:g}" if isinstance(value, float) else f" {name}={value}"
+    return text
+
+
+@dataclass(frozen=True)
+class Task:
+    """One realization to compute: a point, a seed, and what to measure on it.
+
+    ``clock`` is ``"process"`` when the worker runs one task at a time (local pool, serial),
+    ``"thread"`` when tasks share a process (Dask threads): the CPU time is then the
+    thread's own.
+    """
+
+    config: dict[str, Any]
+    seed: int
+    metrics: tuple[str, ...] | None = None
+    options: dict[str, Any] = field(default_factory=dict)
+    clock: str = "process"
+
+
+def run_task(task: Task) -> dict[str, Any]:
+    """Run one realization to its stop, measure it, and return its results-file line."""
+    from qbm_env.dynamics import Simulation
+
+    clock = time.thread_time if task.clock == "thread" else time.process_time
+    config = QBMConfig.from_dict(task.config)
+    wall0, cpu0 = time.perf_counter(), clock()
+    sim = Simulation(config, seed=task.seed)
+    sim.run()
+    cpu1 = clock()
+    measurements = measure(sim, task.metrics, task.options)
+    cpu2, wall2 = clock(), time.perf_counter()
+    return {
+        "format": LINE_FORMAT,
+        "key": point_key(config),
+        "params": point_params(config),
+        "seed": int(task.seed),
+        "solver": config.solver,
+        "n_broken": int(sim.n_broken),
+        "n_steps": int(sim.n_steps),
+        "stop_reason": sim.stop_reason,
+        "measurements": jsonable(measurements),
+        "cpu_time": cpu2 - cpu0,
+        "cpu_time_measure": cpu2 - cpu1,
+        "wall_time": wall2 - wall0,
+        "broken": [int(b) for b in sim.order],
+        "host": socket.gethostname(),
+        "finished": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+    }
+
+
+def measure(sim: Any, metrics: Sequence[str] | None, options: Mapping[str, Any]) -> dict[str, Any]:
+    """The measurements of a finished simulation (``qbm_env.measure``, MODEL.md §5).
+
+    Where ``qbm_env.measure`` is missing (or not built yet) only :data:`BASIC_METRICS`
+    are made here; asking for another one then raises.
+    """
+    wanted = tuple(metrics) if metrics is not None else None
+    try:
+        from qbm_env.measure import measure_crack
+
+        if wanted is None:
+            return dict(measure_crack(sim, **options))
+        return dict(measure_crack(sim, metrics=wanted, **options))
+    except (ImportError, NotImplementedError):
+        basic = wanted if wanted is not None else BASIC_METRICS
+        if any(m not in BASIC_METRICS for m in basic):
+            raise
+        return _basic_measurements(sim, basic)
+
+
+def _basic_measurements(sim: Any, metrics: Sequence[str]) -> dict[str, Any]:
+    logy = np.asarray(sim.history.logy_min, dtype=float)
+    finite = logy[np.isfinite(logy)]
+    log_strength = float(finite.max()) if len(finite) else float("nan")
+    values = {
+        "n_broken": int(sim.n_broken),
+        "log_strength": log_strength,
+        "strength": math.exp(log_strength) if math.isfinite(log_strength) else float("nan"),
+    }
+    out = {m: values[m] for m in metrics}
+    if "strength" in metrics:
+        out["log_strength"] = log_strength
+    return out
+
+
+def jsonable(value: Any) -> Any:
+    """A plain-JSON copy: arrays to lists, numpy scalars to Python, NaN and inf to None."""
+    if isinstance(value, Mapping):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, np.ndarray):
+        return jsonable(value.tolist())
+    if isinstance(value, list | tuple):
+        return [jsonable(v) for v in value]
+    if isinstance(value, bool | np.bool_):
+        return bool(value)
+    if isinstance(value, int | np.integer):
+        return int(value)
+    if isinstance(value, float | np.floating):
+        v = float(value)
+        return v if math.isfinite(v) else None
+    if value is None or isinstance(value, str):
+        return value
+    raise TypeError(f"measurement of type {type(value).__name__} cannot be written as JSON")
+
+
+@dataclass
+class RunReport:
+    """What a call of :func:`run_experiment` did."""
+
+    path: Path
+    total: int
+    already_done: int
+    ran: int = 0
+    failed: list[tuple[str, int, str]] = field(default_factory=list)
+    truncated_bytes: int = 0
+    cpu_time: float = 0.0
+    wall_time: float = 0.0
+
+
+def plan(
+    points: Sequence[QBMConfig], n: int, seeds: Sequence[int] | None = None
+) -> list[tuple[QBMConfig, int]]:
+    """Every ``(point, seed)`` pair, seed-major (all points' seed 0 first).
+
+    Seed-major order keeps the ensembles of every point growing together, so a run that is
+    stopped early has comparable partial results everywhere; within a seed the largest
+    lattices go first, which balances the workers' load at the end.
+    """
+    if seeds is None:
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise QBMConfigError(f"n={n!r}: the number of realizations must be an integer >= 1")
+        seeds = range(n)
+    keys = [point_key(c) for c in points]
+    if len(set(keys)) != len(keys):
+        raise QBMConfigError("the same parameter point is listed twice")
+    order = sorted(range(len(points)), key=lambda i: -points[i].width * points[i].height)
+    return [(points[i], int(s)) for s in seeds for i in order]
+
+
+def run_experiment(
+    points: Sequence[QBMConfig],
+    n: int,
+    out: str | os.PathLike[str],
+    *,
+    metrics: Sequence[str] | None = None,
+    options: Mapping[str, Any] | None = None,
+    workers: int | None = None,
+    scheduler: Any = None,
+    resume: bool = True,
+    seeds: Sequence[int] | None = None,
+    progress: bool = True,
+    label: str = "qbm experiment",
+    on_line: Callable[[dict[str, Any]], None] | None = None,
+) -> RunReport:
+    """Compute every realization of every point that is not yet in ``out``.
+
+    Parameters
+    ----------
+    points : sequence of QBMConfig
+        The parameter points.
+    n : int
+        Realizations per point: seeds ``0 .. n-1`` (unless ``seeds`` is given).
+    out : path
+        Output folder; results go to ``out/realizations.jsonl``.
+    metrics : sequence of str, optional
+        Measurements to make (``qbm_env.measure`` names); default: its ``DEFAULT_METRICS``.
+    options : mapping, optional
+        Keyword options of ``measure_crack``.
+    workers : int, optional
+        Local worker processes (default: all cores); ``1`` runs in this process.
+    scheduler : str or dask.distributed.Client, optional
+        A Dask scheduler address (or a client): run on that cluster instead.
+    resume : bool
+        Skip realizations already in the results file (default); ``False`` starts afresh.
+    progress : bool
+        Show a progress bar on standard error.
+
+    Returns
+    -------
+    RunReport
+        Counts of what was skipped, run and failed. A failed realization is not written,
+        so a later resume tries it again.
+    """
+    from qbm_env.progress import Progress
+
+    options = dict(options or {})
+    metric_tuple = tuple(metrics) if metrics is not None else None
+    todo = plan(points, n, seeds)
+    t0 = time.perf_counter()
+    with ResultStore(out, resume=resume) as store:
+        pending = [(c, s) for c, s in todo if (point_key(c), s) not in store.done]
+        report = RunReport(
+            path=store.path,
+            total=len(todo),
+            already_done=len(todo) - len(pending),
+            truncated_bytes=store.truncated_bytes,
+        )
+        if not pending:
+            return report
+        clock = "thread" if scheduler is not None else "process"
+        tasks = [Task(c.to_dict(), s, metric_tuple, options, clock) for c, s in pending]
+        bar = Progress(total=len(tasks), label=label, enabled=progress)
+        try:
+            for task, result in _execute(tasks, workers, scheduler):
+                if isinstance(result, BaseException):
+                    key = point_key(QBMConfig.from_dict(task.config))
+                    report.failed.append((key, task.seed, f"{type(result).__name__}: {result}"))
+                else:
+                    store.append(result)
+                    report.ran += 1
+                    report.cpu_time += result["cpu_time"]
+                    if on_line is not None:
+                        on_line(result)
+                note = f"{point_label(point_params(QBMConfig.from_dict(task.config)))} "
+                note += f"seed {task.seed}"
+                if report.failed:
+                    note += f", {len(report.failed)} failed"
+                bar.update(report.ran + len(report.failed), note)
+        finally:
+            bar.close()
+    report.wall_time = time.perf_counter() - t0
+    return report
+
+
+def _execute(
+    tasks: Sequence[Task], workers: int | None, scheduler: Any
+) -> Iterator[tuple[Task, Any]]:
+    """Yield ``(task, line or exception)`` as tasks finish."""
+    if scheduler is not None:
+        yield from _execute_dask(tasks, scheduler)
+        return
+    n_workers = workers if workers is not None else (os.cpu_count() or 1)
+    if isinstance(n_workers, bool) or not isinstance(n_workers, int) or n_workers < 1:
+        raise QBMConfigError(f"workers={workers!r}: must be an integer >= 1")
+    if n_workers == 1:
+        for task in tasks:
+            try:
+                yield task, run_task(task)
+            except Exception as exc:  # a failed realization is reported, the run goes on
+                yield task, exc
+        return
+    context = multiprocessing.get_context("spawn")
+    with single_threaded_environment():
+        pool = ProcessPoolExecutor(
+            max_workers=min(n_workers, len(tasks)),
+            mp_context=context,
+            initializer=_worker_init,
+            initargs=(os.getpid(),),
+        )
+        try:
+            futures: dict[Future[dict[str, Any]], Task] = {
+                pool.submit(run_task, t): t for t in tasks
+            }
+        except BaseException:
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+    try:
+        for fut in as_completed(futures):
+            error = fut.exception()
+            yield futures[fut], (error if error is not None else fut.result())
+    except BaseException:  # interrupted, or the consumer stopped: do not wait for the rest
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
+
+
+@contextlib.contextmanager
+def single_threaded_environment() -> Iterator[None]:
+    """Set the BLAS/OpenMP thread counts to 1 for the worker processes started inside.
+
+    Spawned workers read these variables when they first import numpy, so they must be in
+    the environment when the workers start; the parent's own values are restored after.
+    """
+    saved = {name: os.environ.get(name) for name in THREAD_VARIABLES}
+    os.environ.update(dict.fromkeys(THREAD_VARIABLES, "1"))
+    try:
+        yield
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
+
+
+def _worker_init(parent_pid: int) -> None:
+    """Pool worker start-up: one BLAS thread, and exit if the parent dies (e.g. is killed)."""
+    os.environ.update(dict.fromkeys(THREAD_VARIABLES, "1"))
+
+    def watch() -> None:
+        while True:
+            time.sleep(1.0)
+            if os.getppid() != parent_pid:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="qbm-parent-watch", daemon=True).start()
+
+
+def _execute_dask(tasks: Sequence[Task], scheduler: Any) -> Iterator[tuple[Task, Any]]:
+    try:
+        from dask.distributed import Client
+        from dask.distributed import as_completed as dask_as_completed
+    except ImportError as exc:
+        raise ImportError(
+            "running on a Dask cluster needs dask.distributed: pip install 'qbm_env[dask]'"
+        ) from exc
+    own = not isinstance(scheduler, Client)
+    client = Client(scheduler) if own else scheduler
+    try:
+        futures = {
+            client.submit(run_task, t, pure=False, key=f"qbm-{i}-{os.getpid()}-{time.time_ns()}"): t
+            for i, t in enumerate(tasks)
+        }
+        try:
+            for fut in dask_as_completed(list(futures)):
+                task = futures[fut]
+                try:
+                    yield task, fut.result()
+                except Exception as exc:  # a failed realization is reported, the run goes on
+                    yield task, exc
+        finally:
+            client.cancel(list(futures))
+    finally:
+        if own:
+            client.close()
+
+
+def machine_description() -> str:
+    """E.g. ``2-core x86_64, 24 GB, Linux, Python 3.11.7`` (for tables and README)."""
+    cores = os.cpu_count() or 1
+    text = f"{cores}-core {platform.machine()}"
+    with contextlib.suppress(ValueError, OSError, AttributeError):
+        mem = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
+        text += f", {mem:.0f} GB"
+    return text + f", {platform.system()}, Python {sys.version.split()[0]}"

@@ -1,0 +1,333 @@
+"""Ensemble summaries of a results file: mean +- standard error per parameter point.
+
+The table (Markdown and CSV) has one row per parameter point with the number of
+realizations ``N``, the CPU time they took, and for every scalar measurement the mean and
+its standard error ``s / sqrt(N)`` (``s`` the sample standard deviation, ``ddof = 1``).
+:func:`error_against_cpu` gives, for the realizations taken in seed order, how the
+standard error of each estimate shrinks with the CPU time spent on them.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from collections import Counter
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+# Measurements that the table shows first, in this order, when present.
+PREFERRED_ORDER = (
+    "n_broken",
+    "D_f",
+    "chemical_length",
+    "D_C",
+    "backbone_size",
+    "D_B",
+    "log_strength",
+    "strength",
+)
+# Scalars that describe another estimate (its error or range), not estimates of their own.
+_NOT_ESTIMATES_SUFFIXES = ("_err", "_range", "_lo", "_hi")
+
+
+@dataclass
+class Estimate:
+    """Mean and standard error of one measurement over the realizations that have it."""
+
+    mean: float
+    se: float
+    n: int
+
+    @property
+    def text(self) -> str:
+        return format_pm(self.mean, self.se)
+
+
+@dataclass
+class PointSummary:
+    """The ensemble of one parameter point."""
+
+    key: str
+    params: dict[str, Any]
+    lines: list[dict[str, Any]]
+    estimates: dict[str, Estimate] = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return len(self.lines)
+
+    @property
+    def cpu_time(self) -> float:
+        """Total CPU seconds of the realizations (simulation and measurements)."""
+        return float(sum(ln["cpu_time"] for ln in self.lines))
+
+    @property
+    def stop_reasons(self) -> Counter[str]:
+        return Counter(str(ln["stop_reason"]) for ln in self.lines)
+
+    @property
+    def seeds(self) -> list[int]:
+        return sorted(int(ln["seed"]) for ln in self.lines)
+
+
+def mean_se(values: Iterable[float]) -> Estimate:
+    """Mean and standard error of the finite values (``se`` is NaN for fewer than two)."""
+    x = np.asarray([v for v in values if v is not None and math.isfinite(v)], dtype=float)
+    if len(x) == 0:
+        return Estimate(float("nan"), float("nan"), 0)
+    se = float(np.std(x, ddof=1) / math.sqrt(len(x))) if len(x) > 1 else float("nan")
+    return Estimate(float(x.mean()), se, len(x))
+
+
+def format_pm(mean: float, se: float) -> str:
+    """``mean +- se`` with the error to two significant digits and the mean to match."""
+    if not math.isfinite(mean):
+        return "n/a"
+    if not math.isfinite(se) or se <= 0:
+        return f"{mean:.4g}"
+    decimals = max(0, 1 - math.floor(math.log10(se)))
+    return f"{mean:.{decimals}f} ± {se:.{decimals}f}"
+
+
+def scalar_names(lines: Sequence[Mapping[str, Any]]) -> list[str]:
+    """Measurement names whose values are numbers (or missing) in every line, in table order."""
+    names: dict[str, bool] = {}
+    for ln in lines:
+        for name, value in ln.get("measurements", {}).items():
+            ok = value is None or (isinstance(value, int | float) and not isinstance(value, bool))
+            names[name] = names.get(name, True) and ok
+    scalars = [n for n, ok in names.items() if ok and not n.endswith(_NOT_ESTIMATES_SUFFIXES)]
+    if "n_broken" not in scalars:
+        scalars.insert(0, "n_broken")
+    first = [n for n in PREFERRED_ORDER if n in scalars]
+    return first + sorted(n for n in scalars if n not in first)
+
+
+def metric_values(lines: Sequence[Mapping[str, Any]], name: str) -> list[float | None]:
+    """One measurement of every line, in the lines' order (``n_broken`` also from the line)."""
+    out = []
+    for ln in lines:
+        meas = ln.get("measurements", {})
+        out.append(meas.get(name, ln.get(name)))
+    return out
+
+
+def summarize(lines: Iterable[Mapping[str, Any]]) -> list[PointSummary]:
+    """Group lines by parameter point and estimate every scalar measurement.
+
+    Points come out sorted by their parameters; the lines of a point by seed. A second
+    line with the same ``(point, seed)`` (which the runner never writes) raises
+    ``ValueError``.
+    """
+    groups: dict[str, PointSummary] = {}
+    for ln in lines:
+        key = str(ln["key"])
+        if key not in groups:
+            groups[key] = PointSummary(key, dict(ln["params"]), [])
+        groups[key].lines.append(dict(ln))
+    for ps in groups.values():
+        ps.lines.sort(key=lambda ln: int(ln["seed"]))
+        seeds = [int(ln["seed"]) for ln in ps.lines]
+        if len(set(seeds)) != len(seeds):
+            raise ValueError(f"point {ps.key}: seed listed twice")
+        for name in scalar_names(ps.lines):
+            ps.estimates[name] = mean_se(_floats(metric_values(ps.lines, name)))
+    return sorted(groups.values(), key=lambda ps: _sort_key(ps.params))
+
+
+def _floats(values: Iterable[Any]) -> list[float]:
+    return [float(v) for v in values if v is not None]
+
+
+def _sort_key(params: Mapping[str, Any]) -> tuple[Any, ...]:
+    return tuple(
+        (k, str(v) if not isinstance(v, int | float) else v)
+        for k, v in sorted(params.items(), key=lambda kv: kv[0])
+    )
+
+
+def varied_params(summaries: Sequence[PointSummary]) -> list[str]:
+    """Parameters that differ between points (``size`` for equal width and height)."""
+    if not summaries:
+        return []
+    names = [k for k in summaries[0].params if len({_hashable(s.params[k]) for s in summaries}) > 1]
+    if "width" in names and all(s.params["width"] == s.params["height"] for s in summaries):
+        names = ["size"] + [k for k in names if k not in ("width", "height")]
+    order = ["size", "width", "height", "eta", "a", "beta", "alpha", "interface", "boundary"]
+    return sorted(names, key=lambda k: (order.index(k) if k in order else len(order), k))
+
+
+def fixed_params(summaries: Sequence[PointSummary]) -> dict[str, Any]:
+    """Parameters that are the same at every point."""
+    varied = set(varied_params(summaries))
+    if "size" in varied:
+        varied |= {"width", "height"}
+    return {k: v for k, v in summaries[0].params.items() if k not in varied} if summaries else {}
+
+
+def param_value(params: Mapping[str, Any], name: str) -> Any:
+    return params["width"] if name == "size" else params[name]
+
+
+def _hashable(v: Any) -> Any:
+    return tuple(v) if isinstance(v, list) else v
+
+
+def _fmt_param(v: Any) -> str:
+    return f"{v:g}" if isinstance(v, float) else str(v)
+
+
+def table_rows(
+    summaries: Sequence[PointSummary], metrics: Sequence[str] | None = None
+) -> tuple[list[str], list[str], list[str]]:
+    """Column names: varied parameters, the metric names shown, and all metric names."""
+    varied = varied_params(summaries)
+    names: list[str] = []
+    for s in summaries:
+        names += [n for n in s.estimates if n not in names]
+    shown = [n for n in (metrics or names) if n in names]
+    return varied, shown, names
+
+
+def markdown_table(summaries: Sequence[PointSummary], metrics: Sequence[str] | None = None) -> str:
+    """A Markdown table: varied parameters, N, CPU time, stop reasons, mean ± se per metric."""
+    varied, shown, _ = table_rows(summaries, metrics)
+    header = [*varied, "N", "CPU time (s)", "stop", *shown]
+    rows = [header, ["---"] * len(header)]
+    for s in summaries:
+        stop = ", ".join(f"{r} {c}" for r, c in sorted(s.stop_reasons.items()))
+        cells = [_fmt_param(param_value(s.params, k)) for k in varied]
+        cells += [str(s.n), f"{s.cpu_time:.1f}", stop]
+        for name in shown:
+            est = s.estimates.get(name)
+            text = est.text if est is not None else "n/a"
+            if est is not None and 0 < est.n < s.n:
+                text += f" (N={est.n})"
+            cells.append(text)
+        rows.append(cells)
+    return "\n".join("| " + " | ".join(r) + " |" for r in rows) + "\n"
+
+
+def csv_table(summaries: Sequence[PointSummary]) -> str:
+    """The same table as CSV, every parameter and ``<metric>_mean, _se, _n`` columns."""
+    _, _, names = table_rows(summaries)
+    params = list(summaries[0].params) if summaries else []
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(
+        [*params, "N", "cpu_time_s", *[f"{n}_{p}" for n in names for p in ("mean", "se", "n")]]
+    )
+    for s in summaries:
+        row: list[Any] = [s.params[p] for p in params] + [s.n, f"{s.cpu_time:.3f}"]
+        for name in names:
+            est = s.estimates.get(name, Estimate(float("nan"), float("nan"), 0))
+            row += [_csv_float(est.mean), _csv_float(est.se), est.n]
+        writer.writerow(row)
+    return buf.getvalue()
+
+
+def _csv_float(v: float) -> str:
+    return repr(v) if math.isfinite(v) else ""
+
+
+def error_against_cpu(
+    summary: PointSummary, name: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Standard error of ``name`` over the first ``k`` realizations against their CPU time.
+
+    Realizations are taken in seed order; returns ``(k, cpu seconds, se)`` for ``k >= 2``
+    (only realizations where the measurement is finite count).
+    """
+    pairs = [
+        (float(v), float(ln["cpu_time"]))
+        for ln, v in zip(summary.lines, metric_values(summary.lines, name), strict=True)
+        if v is not None and math.isfinite(v)
+    ]
+    if len(pairs) < 2:
+        return np.zeros(0, dtype=int), np.zeros(0), np.zeros(0)
+    x = np.array([p[0] for p in pairs])
+    t = np.cumsum([p[1] for p in pairs])
+    k = np.arange(2, len(x) + 1)
+    se = np.array([np.std(x[:m], ddof=1) / math.sqrt(m) for m in k])
+    return k, t[1:], se
+
+
+def error_table(summaries: Sequence[PointSummary]) -> str:
+    """CSV of :func:`error_against_cpu` for every point and estimate (long format)."""
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(["point", "metric", "k", "cpu_time_s", "se"])
+    for s in summaries:
+        for name in s.estimates:
+            for k, t, se in zip(*error_against_cpu(s, name), strict=True):
+                writer.writerow([s.key, name, int(k), f"{t:.4f}", repr(float(se))])
+    return buf.getvalue()
+
+
+def write_report(
+    out: str | Path,
+    title: str = "qbm experiment",
+    command: str = "",
+    plots: bool = True,
+    metrics: Sequence[str] | None = None,
+) -> list[Path]:
+    """Write ``summary.md``, ``summary.csv``, ``error_vs_cpu.csv`` and the plots of ``out``.
+
+    The summary covers every line of ``out/realizations.jsonl``. Plots need matplotlib
+    (the ``plot`` extra); without it the tables are still written and the Markdown says so.
+    """
+    from qbm_env.experiment.runner import machine_description
+    from qbm_env.experiment.store import RESULTS_NAME, read_lines
+
+    out = Path(out)
+    summaries = summarize(read_lines(out / RESULTS_NAME))
+    written: list[Path] = []
+    notes: list[str] = []
+    figures: list[Path] = []
+    if plots and summaries:
+        try:
+            from qbm_env.experiment.plots import write_plots
+        except ImportError as exc:  # pragma: no cover - depends on the installation
+            notes.append(f"No plots: {exc}.")
+        else:
+            figures, plot_notes = write_plots(summaries, out / "plots", title=title)
+            notes += plot_notes
+    md = [f"# {title}", ""]
+    if command:
+        md += [f"Command: `{command}`", ""]
+    total_cpu = sum(s.cpu_time for s in summaries)
+    md += [
+        f"Machine: {machine_description()}.",
+        f"Realizations: {sum(s.n for s in summaries)} at {len(summaries)} parameter points, "
+        f"{total_cpu:.1f} s CPU in all (simulation and measurements).",
+        "",
+    ]
+    fixed = fixed_params(summaries)
+    if fixed:
+        md += ["Fixed: " + ", ".join(f"{k} = {_fmt_param(v)}" for k, v in fixed.items()), ""]
+    md += [
+        "Mean ± standard error over the realizations (seeds 0..N-1), CPU time summed over "
+        "them; 'stop' counts the stop reasons.",
+        "",
+        markdown_table(summaries, metrics) if summaries else "(no realizations yet)\n",
+    ]
+    if figures:
+        md += ["## Plots", ""]
+        md += [f"![{p.stem}]({p.relative_to(out).as_posix()})" for p in figures]
+        md += [""]
+    if notes:
+        md += ["## Notes", "", *[f"- {n}" for n in notes], ""]
+    for name, text in (
+        ("summary.md", "\n".join(md)),
+        ("summary.csv", csv_table(summaries)),
+        ("error_vs_cpu.csv", error_table(summaries)),
+    ):
+        path = out / name
+        path.write_text(text)
+        written.append(path)
+    return written + figures
