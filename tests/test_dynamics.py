@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 import qbm_env.dynamics as dynamics
 from qbm_env import InvalidBondError, QBMConfig, QBMConfigError, Simulation
 from qbm_env.disorder import draw_z
+from qbm_env.lattice import build_lattice
 
 
 def _grips_connected(sim):
@@ -42,8 +43,7 @@ def test_seed_gives_the_documented_z():
 @pytest.mark.parametrize("pair", [((1.0, 1.0), (2.0, 0.5)), ((0.5, 3.0), (3.0, 0.5))])
 def test_identical_sequence_for_equal_a_times_eta(pair):
     (a1, e1), (a2, e2) = pair
-    z = draw_z(3, QBMConfig(width=16, height=16).width * 0 + Simulation(
-        QBMConfig(width=16, height=16, eta=0), seed=0).lattice.n_bonds)
+    z = draw_z(3, build_lattice(16, 16, "periodic").n_bonds)
     s1 = _run(width=16, height=16, a=a1, eta=e1, z=z)
     s2 = _run(width=16, height=16, a=a2, eta=e2, z=z)
     assert s1.order == s2.order and s1.stop_reason == s2.stop_reason
