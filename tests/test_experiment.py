@@ -1,0 +1,389 @@
+"""The experiment runner: seeds, parallel back ends, crash-safe resume, summaries, CLI."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from qbm_env.cli import main as qbm_main
+from qbm_env.config import QBMConfig, QBMConfigError
+from qbm_env.dynamics import Simulation
+from qbm_env.experiment import runner
+from qbm_env.experiment.runner import plan, point_key, point_params, run_experiment
+from qbm_env.experiment.store import (
+    LINE_FORMAT,
+    RESULTS_NAME,
+    ResultsFileError,
+    ResultStore,
+    read_lines,
+)
+from qbm_env.experiment.studies import STUDIES, grid_points
+from qbm_env.experiment.summary import (
+    error_against_cpu,
+    format_pm,
+    markdown_table,
+    mean_se,
+    summarize,
+)
+
+SMALL = {"size": (16,), "eta": (1.0, 2.0)}
+
+
+def _by_key(lines):
+    return {(ln["key"], ln["seed"]): ln for ln in lines}
+
+
+def _line(params, seed, value, cpu=1.0):
+    """A hand-made results line (for the summary tests)."""
+    config = QBMConfig(**params)
+    return {
+        "format": LINE_FORMAT,
+        "key": point_key(config),
+        "params": point_params(config),
+        "seed": seed,
+        "n_broken": int(value),
+        "stop_reason": "disconnected",
+        "measurements": {"n_broken": int(value), "D_f": value / 100, "D_f_err": 0.01},
+        "cpu_time": cpu,
+        "broken": [],
+    }
+
+
+# ------------------------------------------------------------------ points and seeds
+def test_point_key_is_the_physics_only():
+    base = QBMConfig(width=16, height=16, beta=0)
+    assert point_key(base) == point_key(QBMConfig(width=16, height=16, beta=0.0))
+    assert point_key(base) == point_key(base.replace(solver="direct", cache_dir="/tmp/x"))
+    assert point_key(base) != point_key(base.replace(solver="cg"))
+    assert point_key(base) != point_key(base.replace(eta=2.0))
+    assert point_params(base)["beta"] == 0.0 and "solver" not in point_params(base)
+
+
+def test_plan_is_seed_major_with_every_pair_once():
+    points = grid_points({"size": (16, 24), "eta": (1.0, 2.0)})
+    todo = plan(points, 3)
+    assert [s for _, s in todo] == [0] * 4 + [1] * 4 + [2] * 4
+    assert len({(point_key(c), s) for c, s in todo}) == 12
+    assert todo[0][0].width == 24  # the largest lattices first within a seed
+    with pytest.raises(QBMConfigError, match="twice"):
+        plan(points + points[:1], 2)
+    with pytest.raises(QBMConfigError, match="n=0"):
+        plan(points, 0)
+
+
+def test_named_studies_follow_the_issue():
+    assert STUDIES["beta"].axes["beta"] == (0.0, 0.005, 0.05, 0.5, 5.0)
+    assert STUDIES["beta"].axes["size"] == (64, 128)
+    assert STUDIES["eta"].axes["eta"] == (0.5, 1.0, 2.0, 3.0)
+    assert STUDIES["a"].axes["a"] == (0.5, 1.0, 2.0, 3.0)
+    assert STUDIES["roughness"].axes["eta"] == (0.2, 1.0, 3.0)
+    assert STUDIES["roughness"].axes["size"] == (128,)
+    acc = STUDIES["acceptance"]
+    assert acc.n == 10 and acc.axes["size"] == (512,) and acc.axes["max_steps"] == (500,)
+    assert set(acc.axes["eta"]) == {0.0, 1.0, 2.0, 3.0}
+    assert all(s.n == 20 for name, s in STUDIES.items() if name != "acceptance")
+    both = STUDIES["eta"].with_axes({"size": [16], "interface": ["node", "triangle"]})
+    points = both.points()
+    assert len(points) == 8 and {p.interface for p in points} == {"node", "triangle"}
+    assert {p.width for p in points} == {16}
+    with pytest.raises(QBMConfigError, match="not a grid parameter"):
+        STUDIES["eta"].with_axes({"colour": [1]})
+    with pytest.raises(QBMConfigError, match="interface"):
+        grid_points({"size": (16,), "interface": ("edge",)})
+
+
+def test_realization_i_is_qbm_run_seed_i(tmp_path):
+    points = grid_points(SMALL)
+    report = run_experiment(points, 3, tmp_path / "exp", workers=1, progress=False)
+    assert (report.ran, report.already_done, report.failed) == (6, 0, [])
+    lines = read_lines(tmp_path / "exp" / RESULTS_NAME)
+    assert len(lines) == 6
+    for ln in lines:
+        config = QBMConfig(width=16, height=16, eta=ln["params"]["eta"])
+        sim = Simulation(config, seed=ln["seed"]).run()
+        assert ln["broken"] == sim.order
+        assert ln["n_broken"] == sim.n_broken == ln["measurements"]["n_broken"]
+        assert ln["stop_reason"] == sim.stop_reason
+        assert ln["cpu_time"] >= 0 and ln["wall_time"] >= 0
+    # the same realization through the command line tool
+    assert (
+        qbm_main(
+            [
+                "run",
+                "--width",
+                "16",
+                "--height",
+                "16",
+                "--eta",
+                "2",
+                "--seed",
+                "2",
+                "--out",
+                str(tmp_path / "run"),
+                "--no-picture",
+            ]
+        )
+        == 0
+    )
+    crack = json.loads((tmp_path / "run" / "crack.json").read_text())
+    line = _by_key(lines)[(point_key(QBMConfig(width=16, height=16, eta=2.0)), 2)]
+    assert crack["broken"] == line["broken"]
+
+
+# ------------------------------------------------------------------ back ends
+def _reference(tmp_path, points, n):
+    run_experiment(points, n, tmp_path / "serial", workers=1, progress=False)
+    return _by_key(read_lines(tmp_path / "serial" / RESULTS_NAME))
+
+
+def _same_results(a, b):
+    assert a.keys() == b.keys()
+    for k in a:
+        for field in ("broken", "measurements", "n_broken", "stop_reason", "params"):
+            assert a[k][field] == b[k][field], (k, field)
+
+
+def test_process_pool_gives_the_serial_results(tmp_path):
+    points = grid_points(SMALL)
+    report = run_experiment(points, 3, tmp_path / "pool", workers=2, progress=False)
+    assert report.ran == 6 and not report.failed
+    _same_results(_reference(tmp_path, points, 3), _by_key(read_lines(report.path)))
+
+
+def test_dask_local_cluster_gives_the_serial_results(tmp_path):
+    distributed = pytest.importorskip("dask.distributed")
+    points = grid_points(SMALL)
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None
+    ) as cluster:
+        report = run_experiment(
+            points, 3, tmp_path / "dask", scheduler=cluster.scheduler_address, progress=False
+        )
+    assert report.ran == 6 and not report.failed
+    lines = read_lines(report.path)
+    _same_results(_reference(tmp_path, points, 3), _by_key(lines))
+    assert all(ln["cpu_time"] >= 0 for ln in lines)
+
+
+def test_missing_dask_names_the_extra(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "dask.distributed", None)
+    with pytest.raises(ImportError, match=r"qbm_env\[dask\]"):
+        run_experiment(
+            grid_points(SMALL), 1, tmp_path, scheduler="tcp://127.0.0.1:1", progress=False
+        )
+
+
+def test_failed_realization_is_reported_not_written_and_retried(tmp_path, monkeypatch):
+    real = runner.run_task
+
+    def flaky(task):
+        if task.seed == 1:
+            raise FloatingPointError("boom")
+        return real(task)
+
+    points = grid_points({"size": (16,)})
+    monkeypatch.setattr(runner, "run_task", flaky)
+    report = run_experiment(points, 3, tmp_path, workers=1, progress=False)
+    assert report.ran == 2 and [(s, e) for _, s, e in report.failed] == [
+        (1, "FloatingPointError: boom")
+    ]
+    assert sorted(ln["seed"] for ln in read_lines(report.path)) == [0, 2]
+    monkeypatch.setattr(runner, "run_task", real)
+    again = run_experiment(points, 3, tmp_path, workers=1, progress=False)
+    assert (again.ran, again.already_done) == (1, 2)
+    assert sorted(ln["seed"] for ln in read_lines(report.path)) == [0, 1, 2]
+
+
+# ------------------------------------------------------------------ crash safety
+def test_cut_off_last_line_is_dropped_and_resume_fills_the_gaps(tmp_path):
+    points = grid_points(SMALL)
+    run_experiment(points, 2, tmp_path, workers=1, progress=False)
+    path = tmp_path / RESULTS_NAME
+    whole = path.read_bytes()
+    lines = whole.splitlines(keepends=True)
+    # keep 3 whole lines and half of the 4th, as a kill in the middle of a write leaves it
+    path.write_bytes(b"".join(lines[:3]) + lines[3][: len(lines[3]) // 2])
+    with ResultStore(tmp_path) as store:
+        assert store.truncated_bytes == len(lines[3]) // 2
+        assert len(store.lines) == 3 and len(store.done) == 3
+    assert path.read_bytes() == b"".join(lines[:3])
+    report = run_experiment(points, 3, tmp_path, workers=1, progress=False)
+    assert (report.already_done, report.ran) == (3, 3)
+    final = read_lines(path)
+    assert len(final) == 6 and len(_by_key(final)) == 6
+
+
+def test_damaged_middle_line_and_second_writer_are_refused(tmp_path):
+    run_experiment(grid_points({"size": (16,)}), 2, tmp_path, workers=1, progress=False)
+    path = tmp_path / RESULTS_NAME
+    with ResultStore(tmp_path), pytest.raises(ResultsFileError, match="another"):
+        ResultStore(tmp_path)
+    lines = path.read_bytes().splitlines(keepends=True)
+    path.write_bytes(b'{"format": "nope"}\n' + lines[1])
+    with pytest.raises(ResultsFileError, match="line 1"):
+        ResultStore(tmp_path)
+    path.write_bytes(b"{oops\n" + lines[1])
+    with pytest.raises(ResultsFileError, match="not valid JSON"):
+        read_lines(path)
+
+
+def test_no_resume_moves_the_old_file_aside(tmp_path):
+    points = grid_points({"size": (16,)})
+    run_experiment(points, 2, tmp_path, workers=1, progress=False)
+    report = run_experiment(points, 1, tmp_path, workers=1, progress=False, resume=False)
+    assert report.ran == 1 and len(read_lines(report.path)) == 1
+    assert len(read_lines(tmp_path / f"{RESULTS_NAME}.1.old")) == 2
+
+
+@pytest.mark.slow
+def test_killed_run_resumes_with_nothing_lost_or_duplicated(tmp_path):
+    out = tmp_path / "exp"
+    args = [
+        "grid",
+        "--sizes",
+        "20",
+        "--eta",
+        "1",
+        "2",
+        "--n",
+        "15",
+        "--workers",
+        "2",
+        "--out",
+        str(out),
+        "--no-plots",
+        "--quiet",
+    ]
+    cmd = [sys.executable, "-m", "qbm_env.experiment.cli", *args]
+    proc = subprocess.Popen(
+        cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+    )
+    path = out / RESULTS_NAME
+    deadline = time.monotonic() + 120
+    try:
+        while time.monotonic() < deadline and proc.poll() is None:
+            if path.exists() and path.read_bytes().count(b"\n") >= 3:
+                break
+            time.sleep(0.01)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)  # the runner and its workers, mid-run
+        proc.wait()
+    assert proc.returncode == -signal.SIGKILL, proc.stderr.read().decode()
+    proc.stderr.close()
+    at_kill = path.read_bytes()
+    assert 3 <= at_kill.count(b"\n") < 30
+    # a write cut short by the kill: append half a line, as the kernel may leave it
+    path.write_bytes(at_kill + at_kill.splitlines(keepends=True)[0][:57])
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "dropped a cut-off last line (57 bytes)" in done.stderr
+    final = read_lines(path)
+    assert len(final) == 30 and len(_by_key(final)) == 30
+    assert path.read_bytes().startswith(at_kill)  # what was written before stays as it was
+    for ln in final[::7]:
+        config = QBMConfig(width=20, height=20, eta=ln["params"]["eta"])
+        assert ln["broken"] == Simulation(config, seed=ln["seed"]).run().order
+
+
+# ------------------------------------------------------------------ summaries
+def test_mean_and_standard_error_by_hand():
+    est = mean_se([1.0, 2.0, 4.0, None, float("nan")])
+    assert est.n == 3 and est.mean == pytest.approx(7 / 3)
+    assert est.se == pytest.approx(np.std([1, 2, 4], ddof=1) / math.sqrt(3))
+    assert math.isnan(mean_se([5.0]).se)
+    assert format_pm(314.8, 6.4) == "314.8 ± 6.4"
+    assert format_pm(1.34123, 0.01234) == "1.341 ± 0.012"
+    assert format_pm(694.2, 30.1) == "694 ± 30"
+    assert format_pm(2.0, float("nan")) == "2"
+
+
+def test_summary_table_and_error_against_cpu():
+    p1 = {"width": 16, "height": 16, "eta": 1.0}
+    p2 = {"width": 16, "height": 16, "eta": 2.0}
+    values = [100, 110, 90, 120]
+    lines = [_line(p1, s, v, cpu=0.5) for s, v in enumerate(values)]
+    lines += [_line(p2, s, 50, cpu=0.25) for s in (1, 0)]
+    summaries = summarize(lines)
+    assert [s.params["eta"] for s in summaries] == [1.0, 2.0]
+    first = summaries[0]
+    assert first.n == 4 and first.cpu_time == pytest.approx(2.0)
+    assert first.estimates["n_broken"].mean == pytest.approx(105.0)
+    assert first.estimates["D_f"].se == pytest.approx(np.std(values, ddof=1) / 2 / 100)
+    assert "D_f_err" not in first.estimates  # an error column is not an estimate
+    assert summaries[1].seeds == [0, 1]
+    table = markdown_table(summaries).splitlines()
+    assert table[0].split(" | ")[:3] == ["| eta", "N", "CPU time (s)"]
+    assert table[2].startswith("| 1 | 4 | 2.0 | disconnected 4 | 105.0 ± 6.5 |")
+    k, t, se = error_against_cpu(first, "n_broken")
+    assert list(k) == [2, 3, 4] and list(t) == [1.0, 1.5, 2.0]
+    assert se[-1] == pytest.approx(first.estimates["n_broken"].se)
+    assert se[0] == pytest.approx(np.std([100, 110], ddof=1) / math.sqrt(2))
+    with pytest.raises(ValueError, match="twice"):
+        summarize(lines + lines[:1])
+
+
+# ------------------------------------------------------------------ command line
+def test_cli_runs_a_grid_and_writes_tables_and_plots(tmp_path, capsys):
+    pytest.importorskip("matplotlib")
+    out = tmp_path / "grid"
+    argv = [
+        "experiment",
+        "grid",
+        "--sizes",
+        "16",
+        "--eta",
+        "1",
+        "2",
+        "--n",
+        "3",
+        "--workers",
+        "1",
+        "--out",
+        str(out),
+        "--quiet",
+    ]
+    assert qbm_main(argv) == 0
+    assert "6 realizations run" in capsys.readouterr().out
+    md = (out / "summary.md").read_text()
+    assert "Command: `qbm experiment grid --sizes 16 --eta 1 2 --n 3 --workers 1" in md
+    assert "| eta | N | CPU time (s) |" in md
+    rows = list(csv.DictReader(io.StringIO((out / "summary.csv").read_text())))
+    assert [r["eta"] for r in rows] == ["1.0", "2.0"] and {r["N"] for r in rows} == {"3"}
+    lines = read_lines(out / RESULTS_NAME)
+    eta1 = [ln["n_broken"] for ln in lines if ln["params"]["eta"] == 1.0]
+    assert float(rows[0]["n_broken_mean"]) == pytest.approx(np.mean(eta1))
+    pngs = sorted((out / "plots").glob("*.png"))
+    assert {"error_vs_cpu.png", "n_broken_vs_eta.png"} <= {p.name for p in pngs}
+    assert any(p.name.startswith("crack_") for p in pngs)
+    assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs)
+    # a second call resumes: nothing left to run, the summary is rewritten
+    assert qbm_main(argv) == 0
+    assert "0 realizations run" in capsys.readouterr().out
+    assert len(read_lines(out / RESULTS_NAME)) == 6
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--n", "0"], "n=0"),
+        (["--interface", "edge"], "interface"),
+        (["--metrics", "colour"], "unknown metric"),
+        (["--workers", "0"], "workers"),
+    ],
+)
+def test_cli_bad_input_exits_2_naming_it(tmp_path, capsys, extra, message):
+    argv = ["experiment", "grid", "--sizes", "16", "--out", str(tmp_path), "--quiet", *extra]
+    assert qbm_main(argv) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / RESULTS_NAME).exists()
