@@ -68,7 +68,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     t0 = time.perf_counter()
     sim = Simulation(config, seed=args.seed)
-    bar = Progress(total=None, label=f"qbm run {config.width}x{config.height}", enabled=not args.quiet)
+    bar = Progress(
+        total=None, label=f"qbm run {config.width}x{config.height}", enabled=not args.quiet
+    )
     sim.run(progress=lambda s: bar.update(s.n_broken, f"broken {s.n_broken}"))
     bar.close()
     elapsed = time.perf_counter() - t0

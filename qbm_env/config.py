@@ -113,9 +113,7 @@ class QBMConfig:
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:
-            raise QBMConfigError(
-                f"unknown config key(s) {unknown}; valid keys are {sorted(known)}"
-            )
+            raise QBMConfigError(f"unknown config key(s) {unknown}; valid keys are {sorted(known)}")
         return cls(**dict(values))
 
     def to_dict(self) -> dict[str, Any]:
@@ -153,4 +151,3 @@ def _check_float(name: str, value: Any, allowed: str, ok: Any) -> None:
 def _check_choice(name: str, value: Any, choices: tuple[str, ...]) -> None:
     if value not in choices:
         raise QBMConfigError(f"{name}={value!r}: must be one of {list(choices)}")
-

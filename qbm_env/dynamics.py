@@ -241,6 +241,8 @@ class Simulation:
         return not np.isin(label[lat.grip == -1], label[lat.grip == 1]).any()
 
 
-def run_realization(config: QBMConfig, seed: int | None = None, z: np.ndarray | None = None) -> Simulation:
+def run_realization(
+    config: QBMConfig, seed: int | None = None, z: np.ndarray | None = None
+) -> Simulation:
     """Build a simulation and run it to its stop."""
     return Simulation(config, seed=seed, z=z).run()

@@ -149,9 +149,9 @@ def build_lattice(width: int, height: int, boundary: str = "periodic") -> Lattic
     bond_slot = np.full((W * H, 3), -1, dtype=np.int64)
     flat = valid.ravel()
     bond_slot.ravel()[flat] = np.arange(int(flat.sum()))
-    bonds = np.column_stack(
-        [np.repeat(np.arange(W * H), 3)[flat], partner.ravel()[flat]]
-    ).astype(np.int64)
+    bonds = np.column_stack([np.repeat(np.arange(W * H), 3)[flat], partner.ravel()[flat]]).astype(
+        np.int64
+    )
     unit = np.column_stack([dx.ravel()[flat], dy.ravel()[flat]])
     seam_b = seam.ravel()[flat]
 
@@ -173,7 +173,11 @@ def build_lattice(width: int, height: int, boundary: str = "periodic") -> Lattic
     )
     first_up = np.where(bond_slot[:, 1] >= 0, partner[:, 1], 0)
     down_tri = np.column_stack(
-        [bond_slot[:, 1], bond_slot[:, 2], np.where(bond_slot[:, 1] >= 0, bond_slot[first_up, 0], -1)]
+        [
+            bond_slot[:, 1],
+            bond_slot[:, 2],
+            np.where(bond_slot[:, 1] >= 0, bond_slot[first_up, 0], -1),
+        ]
     )
     tris = np.concatenate([up_tri, down_tri])
     tris = tris[(tris >= 0).all(axis=1)]

@@ -48,9 +48,7 @@ def draw_crack(
     if outline:
         W, H = lattice.width, lattice.height
         top = (H - 1) * np.sqrt(3) / 2
-        ax.add_patch(
-            _rectangle((0, 0), W - 0.5, top, edgecolor="0.6", facecolor="0.97", lw=0.8)
-        )
+        ax.add_patch(_rectangle((0, 0), W - 0.5, top, edgecolor="0.6", facecolor="0.97", lw=0.8))
         grip = lattice.node_pos[lattice.grip != 0]
         ax.plot(grip[:, 0], grip[:, 1], ls="none", marker="s", ms=2.0, color="tab:blue")
         ax.set_xlim(-1, W + 0.5)
@@ -58,7 +56,9 @@ def draw_crack(
         ax.set_aspect("equal")
         ax.set_axis_off()
     ax.add_collection(
-        LineCollection(bond_segments(lattice, bonds), colors=color, linewidths=linewidth, label=label)
+        LineCollection(
+            list(bond_segments(lattice, bonds)), colors=color, linewidths=linewidth, label=label
+        )
     )
 
 
@@ -69,7 +69,7 @@ def _rectangle(xy: tuple[float, float], w: float, h: float, **kw: Any) -> Any:
 
 
 def save_crack_picture(sim: Simulation, path: str | os.PathLike[str]) -> None:
-    """Save a PNG of the crack of ``sim``: outline, grips (blue), broken bonds (red), seed (black)."""
+    """Save a PNG of ``sim``: outline, grips (blue), broken bonds (red), seed bond (black)."""
     lat = sim.lattice
     scale = 8.0 / max(lat.width, lat.height * np.sqrt(3) / 2)
     fig = new_figure(

@@ -14,8 +14,22 @@ from qbm_env.io import load_crack
 
 def test_run_writes_json_and_png(tmp_path):
     out = tmp_path / "run"
-    code = main(["run", "--width", "12", "--height", "10", "--seed", "3", "--solver", "direct",
-                 "--out", str(out), "--quiet"])
+    code = main(
+        [
+            "run",
+            "--width",
+            "12",
+            "--height",
+            "10",
+            "--seed",
+            "3",
+            "--solver",
+            "direct",
+            "--out",
+            str(out),
+            "--quiet",
+        ]
+    )
     assert code == 0
     rec = load_crack(out / "crack.json")
     sim = Simulation(QBMConfig(width=12, height=10, solver="direct"), seed=3).run()
@@ -30,10 +44,28 @@ def test_run_writes_json_and_png(tmp_path):
 
 
 def test_eta_zero_record_has_null_energies(tmp_path):
-    assert main(["run", "--width", "8", "--height", "8", "--eta", "0", "--out", str(tmp_path),
-                 "--no-picture", "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "run",
+                "--width",
+                "8",
+                "--height",
+                "8",
+                "--eta",
+                "0",
+                "--out",
+                str(tmp_path),
+                "--no-picture",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     rec = json.loads((tmp_path / "crack.json").read_text())
-    assert all(e is None for e in rec["energy"]) and "crack.png" not in {p.name for p in tmp_path.iterdir()}
+    assert all(e is None for e in rec["energy"]) and "crack.png" not in {
+        p.name for p in tmp_path.iterdir()
+    }
 
 
 @pytest.mark.parametrize(
@@ -55,7 +87,8 @@ def test_eta_zero_record_has_null_energies(tmp_path):
 def test_bad_input_exits_2_without_traceback(tmp_path, args, name):
     proc = subprocess.run(
         [sys.executable, "-m", "qbm_env.cli", "run", "--out", str(tmp_path), "--quiet", *args],
-        capture_output=True, text=True,
+        capture_output=True,
+        text=True,
     )
     assert proc.returncode == 2
     assert name in proc.stderr and "Traceback" not in proc.stderr

@@ -136,7 +136,9 @@ EXTREMES = [
 
 
 @pytest.mark.parametrize("extreme", EXTREMES)
-@pytest.mark.parametrize("shape", [(3, 2, "periodic"), (3, 2, "free"), (5, 4, "free"), (12, 12, "periodic")])
+@pytest.mark.parametrize(
+    "shape", [(3, 2, "periodic"), (3, 2, "free"), (5, 4, "free"), (12, 12, "periodic")]
+)
 def test_extreme_parameters_run_clean(extreme, shape):
     W, H, boundary = shape
     with warnings.catch_warnings():
@@ -177,8 +179,14 @@ def test_never_nan_never_warning(W, half_h, boundary, beta, eta, a, strain, seed
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         sim = _run(
-            width=W, height=2 * half_h, boundary=boundary, beta=beta, eta=eta, a=a,
-            strain=strain, seed=seed,
+            width=W,
+            height=2 * half_h,
+            boundary=boundary,
+            beta=beta,
+            eta=eta,
+            a=a,
+            strain=strain,
+            seed=seed,
         )
     assert sim.stop_reason in ("disconnected", "unloaded")
     assert not np.isnan(sim.history.logy_min).any()
@@ -223,7 +231,11 @@ def test_bad_config_is_rejected_by_name(bad):
 def test_bad_z_and_unknown_keys_rejected():
     cfg = QBMConfig(width=4, height=4)
     n = Simulation(cfg.replace(eta=0.0), seed=0).lattice.n_bonds
-    for z, text in ((np.full(n - 1, 0.5), "shape"), (np.zeros(n), "z[0]"), (np.full(n, 1.5), "z[0]")):
+    for z, text in (
+        (np.full(n - 1, 0.5), "shape"),
+        (np.zeros(n), "z[0]"),
+        (np.full(n, 1.5), "z[0]"),
+    ):
         with pytest.raises(QBMConfigError, match=text.replace("[", r"\[").replace("]", r"\]")):
             Simulation(cfg, z=z)
     with pytest.raises(QBMConfigError, match="etta"):

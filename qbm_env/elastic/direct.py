@@ -12,6 +12,7 @@ import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
 import scipy.sparse.linalg as spla
 
+from qbm_env.config import QBMConfig
 from qbm_env.elastic.base import ElasticSolver
 from qbm_env.elastic.stiffness import bond_energy_of, stiffness_matrix
 from qbm_env.lattice import Lattice
@@ -36,15 +37,18 @@ class DirectSolver(ElasticSolver):
 
     name = "direct"
 
+    def __init__(self, lattice: Lattice, config: QBMConfig) -> None:
+        super().__init__(lattice, config)
+        self._u: np.ndarray | None = None
+
     def on_break(self, bond: int) -> None:
         super().on_break(bond)
-        self._u: np.ndarray | None = None
+        self._u = None
 
     def displacement(self) -> np.ndarray:
         """Node displacements ``u`` (n_nodes, 2) of one minimiser; loose pieces at rest."""
-        if getattr(self, "_u", None) is None:
+        if self._u is None:
             self._u = self._solve()
-        assert self._u is not None
         return self._u
 
     def bond_energy(self, bonds: np.ndarray) -> np.ndarray:
