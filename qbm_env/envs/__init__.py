@@ -1,0 +1,56 @@
+"""The Gymnasium environment ``QBM-v0`` and its registration.
+
+Importing this package imports neither the env module nor the solvers: :func:`register_envs`
+registers a string entry point, so the env is built only by ``gymnasium.make``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from qbm_env.config import QBMConfig
+
+ENV_ID = "QBM-v0"
+ENTRY_POINT = "qbm_env.envs.qbm:QBMEnv"
+#: Registered step limit: above the bond count of the default 64 x 64 lattice, so that a
+#: default episode ends at breakdown; give ``max_episode_steps=`` to ``gym.make`` to shorten.
+MAX_EPISODE_STEPS = 20_000
+
+
+def register_envs() -> None:
+    """Register ``QBM-v0`` with Gymnasium (idempotent: a second call does nothing).
+
+    The registered keyword arguments are the model's parameters with their defaults
+    (:class:`qbm_env.QBMConfig`); ``gym.make("QBM-v0", width=32, ...)`` overrides them.
+    """
+    from gymnasium.envs.registration import register, registry
+
+    if ENV_ID in registry:
+        return
+    register(
+        id=ENV_ID,
+        entry_point=ENTRY_POINT,
+        max_episode_steps=MAX_EPISODE_STEPS,
+        kwargs=QBMConfig().to_dict(),
+    )
+
+
+def vector_action_masks(envs: Any) -> np.ndarray:
+    """Stacked action masks of a Gymnasium vector env (``SyncVectorEnv``/``AsyncVectorEnv``).
+
+    SB3 vector envs need no helper: ``sb3_contrib.common.maskable.utils.get_action_masks``.
+    """
+    return np.stack(envs.call("action_masks"))
+
+
+def __getattr__(name: str) -> Any:
+    if name == "QBMEnv":
+        from qbm_env.envs.qbm import QBMEnv
+
+        return QBMEnv
+    raise AttributeError(name)
+
+
+__all__ = ["ENV_ID", "MAX_EPISODE_STEPS", "QBMEnv", "register_envs", "vector_action_masks"]

@@ -1,0 +1,456 @@
+"""``QBM-v0``: the quenched Born model as a Gymnasium environment (a thin layer over the core).
+
+The env maps an action onto "break this interface bond" (:meth:`Simulation.break_bond`),
+reads the observation from the simulation's state (:mod:`qbm_env.envs.observations`) and
+adds up named reward components (:mod:`qbm_env.envs.rewards`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from qbm_env.config import QBMConfig
+from qbm_env.dynamics import Simulation
+from qbm_env.envs.observations import InterfaceView, make_observation, read_view
+from qbm_env.envs.render import HumanWindow, draw_frame
+from qbm_env.envs.rewards import Transition, evaluate, reward_weights
+
+_D = QBMConfig()
+
+INVALID_ACTION_RULES = ("extremal", "noop", "error")
+#: Crack metrics the env computes itself (the cheap ones); others come from qbm_env.measure.
+BASIC_METRICS = ("n_broken", "n_steps", "stop_reason", "log_strength")
+
+
+class InvalidActionError(ValueError):
+    """An action that names no valid interface bond, under ``invalid_action="error"``."""
+
+
+@dataclass(frozen=True)
+class ActionCandidates:
+    """The valid actions of a state and what the baselines choose them by.
+
+    Attributes
+    ----------
+    actions : ndarray of int64
+        Valid action indices (those :meth:`QBMEnv.action_masks` allows), increasing.
+    bonds : ndarray of int64
+        The bond each action breaks.
+    log_y, log_energy, log_threshold : ndarray
+        ``log y`` (finite), ``log(V / V_ref)`` (0 when ``eta = 0``) and ``log(x / x_sup)``.
+    """
+
+    actions: np.ndarray
+    bonds: np.ndarray
+    log_y: np.ndarray
+    log_energy: np.ndarray
+    log_threshold: np.ndarray
+
+
+class QBMEnv(gym.Env[Any, np.int64]):
+    """Grow a crack in the quenched Born model, one bond per step.
+
+    ## Description
+
+    A ``W x H`` triangular spring network is stretched between two grips; it holds frozen
+    random thresholds ``x`` (MODEL.md). One bond (the seed) is broken at the start. Each
+    step the agent picks one bond of the growth interface (the intact bonds next to the
+    crack) and the env breaks it and solves the new elastic equilibrium. Nature's own choice
+    is the extremal rule: break the bond with the smallest ``y = x / V^(eta/2)``
+    (:meth:`extremal_action`); the default reward scores a policy against it.
+
+    ## Action Space
+
+    ``Discrete(n)``: the action is an index into the observation's list of candidate bonds
+    (slot ``i`` = the ``i``-th bond of the observation). :meth:`action_masks` gives the
+    valid ones (sb3-contrib ``MaskablePPO`` convention): the slots holding an interface bond
+    with finite ``y`` (a bond that carries no load cannot break).
+
+    | observation | n | slot i |
+    | --- | --- | --- |
+    | interface | capacity (default: breakable bonds) | i-th interface bond, increasing id |
+    | image | n_bonds | bond id i |
+    | candidates | k | i-th smallest y (0 = extremal) |
+
+    An invalid action never changes the state. ``invalid_action`` says what happens:
+    ``"extremal"`` (default) breaks the extremal bond instead, ``"noop"`` breaks nothing;
+    both report ``info["valid_action"] = False`` and the ``invalid`` reward component
+    ``-1``. ``"error"`` raises :class:`InvalidActionError`.
+
+    ## Observation Space
+
+    Picked by ``observation``. Logs are in reference units (``V_ref = alpha (strain/(W-1))^2``,
+    ``x_sup``, ``y_ref = x_sup / V_ref^(eta/2)``); a zero-energy bond has ``V`` clamped to the
+    floor of MODEL.md §4 and ``zero_energy = 1``. Padding slots are 0 (``bond_id`` -1).
+    ``C`` is the capacity, ``k`` the number of candidates.
+
+    | kind | key | shape | dtype | low | high | content |
+    | --- | --- | --- | --- | --- | --- | --- |
+    | interface | log_energy | (C,) | float32 | -1e6 | 1e6 | log(V / V_ref) (0 if eta = 0) |
+    | interface | zero_energy | (C,) | int8 | 0 | 1 | V below the zero floor (y = inf) |
+    | interface | log_threshold | (C,) | float32 | -1e6 | 0 | log(x / x_sup) = log(z) / a |
+    | interface | log_y | (C,) | float32 | -1e6 | 1e6 | log(y / y_ref) |
+    | interface | log_y_gap | (C,) | float32 | 0 | 1e6 | log y - log y_min |
+    | interface | x | (C,) | float32 | 0 | 1 | bond midpoint x / W |
+    | interface | y | (C,) | float32 | 0 | 1 | bond midpoint y / (H sqrt(3)/2) |
+    | interface | orientation_x | (C,) | float32 | -1 | 1 | bond unit vector, x |
+    | interface | orientation_y | (C,) | float32 | 0 | 1 | bond unit vector, y |
+    | interface | mask | (C,) | int8 | 0 | 1 | valid action (same as action_masks) |
+    | interface | bond_id | (C,) | int64 | -1 | n_bonds - 1 | bond index, -1 in padding |
+    | image | - | (12, H, W) | uint8 | 0 | 255 | per orientation: broken, interface, field, threshold |
+    | candidates | - | (9 * k + 3,) | float32 | -1e6 | 1e6 | k rows (valid, log_y_gap, log_y, log_energy, log_threshold, x, y, orientation_x, orientation_y), then broken, interface and loaded fractions |
+
+    Every value is finite (logs are clipped to ``[-1e6, 1e6]``).
+
+    ## Rewards
+
+    Named components (:mod:`qbm_env.envs.rewards`), all reported unweighted in
+    ``info["reward_components"]``; the reward is their weighted sum (``reward`` = preset name
+    or ``{component: weight}``):
+
+    | component | value per step |
+    | --- | --- |
+    | regret | log y_min - log y_chosen (<= 0; 0 for the extremal bond) |
+    | strength | increase of the largest log y_min reached (>= 0) |
+    | energy | elastic energy released, in units of the first state's energy |
+    | step | -1 per bond broken |
+    | invalid | -1 for an invalid action |
+
+    Default ``"regret"`` (``regret`` + ``invalid``, weight 1): the return is minus the summed
+    log-ratio of the load each chosen bond needs to break to the load the weakest bond
+    needs. It is 0, the maximum, exactly when the policy follows the physical quasi-static
+    dynamics; other presets: ``"strength"`` (steer the crack so the sample carries the
+    largest load), ``"energy"``, ``"steps"`` (break the sample in the fewest bonds).
+
+    ## Starting State
+
+    One realization per reset, drawn from the env's generator: ``z`` of MODEL.md §3 is the
+    first draw of ``self.np_random``, so ``reset(seed=s)`` gives the lattice of
+    ``qbm run --seed s``; ``reset()`` without a seed draws the next realization. The seed
+    bond is broken. ``options={"z": array}`` gives an explicit realization.
+
+    ## Episode End
+
+    Terminated at breakdown (``"disconnected"``: the grips are separated; ``"unloaded"``: no
+    interface bond carries load). Truncated when the config's ``max_steps`` stops the run or
+    at the registered step limit (``max_episode_steps``). At the end ``info["stop_reason"]``
+    and ``info["crack"]`` hold the crack metrics: the cheap ``n_broken``, ``n_steps``,
+    ``stop_reason`` and ``log_strength`` always, and those named in ``metrics`` from
+    ``qbm_env.measure.measure_crack``.
+
+    ## Arguments
+
+    The model's parameters (``width``, ``height``, ``alpha``, ``beta``, ``strain``, ``a``,
+    ``x_sup``, ``eta``, ``boundary``, ``grips``, ``interface``, ``solver``, ``max_steps``,
+    ``cg_tol``, ``cache_dir``; :class:`qbm_env.QBMConfig`, same defaults), then:
+
+    - ``observation``: ``"interface"`` (default), ``"image"`` or ``"candidates"``;
+    - ``capacity``: slots of the interface kind (default ``None``: the breakable bonds);
+    - ``k``: candidates of the compact kind (default 8);
+    - ``reward``: preset name or weights (default ``"regret"``);
+    - ``invalid_action``: ``"extremal"`` (default), ``"noop"`` or ``"error"``;
+    - ``metrics``: extra ``measure_crack`` metric names reported at the end (default none);
+    - ``render_mode``: ``"rgb_array"`` or ``"human"``; ``render_scale``: pixels per spacing.
+
+    ``gym.make("QBM-v0", width=32, height=32, observation="candidates")``.
+
+    ## Version History
+
+    - v0: first version.
+    """
+
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 8}
+
+    def __init__(
+        self,
+        width: int = _D.width,
+        height: int = _D.height,
+        alpha: float = _D.alpha,
+        beta: float = _D.beta,
+        strain: float = _D.strain,
+        a: float = _D.a,
+        x_sup: float = _D.x_sup,
+        eta: float = _D.eta,
+        boundary: str = _D.boundary,
+        grips: str = _D.grips,
+        interface: str = _D.interface,
+        solver: str = _D.solver,
+        max_steps: int | None = _D.max_steps,
+        cg_tol: float = _D.cg_tol,
+        cache_dir: str | None = _D.cache_dir,
+        *,
+        observation: str = "interface",
+        capacity: int | None = None,
+        k: int = 8,
+        reward: str | Mapping[str, float] = "regret",
+        invalid_action: str = "extremal",
+        metrics: Sequence[str] = (),
+        render_mode: str | None = None,
+        render_scale: int | None = None,
+    ) -> None:
+        self.config = QBMConfig(
+            width=width,
+            height=height,
+            alpha=alpha,
+            beta=beta,
+            strain=strain,
+            a=a,
+            x_sup=x_sup,
+            eta=eta,
+            boundary=boundary,
+            grips=grips,
+            interface=interface,
+            solver=solver,
+            max_steps=max_steps,
+            cg_tol=cg_tol,
+            cache_dir=cache_dir,
+        )
+        if invalid_action not in INVALID_ACTION_RULES:
+            raise ValueError(
+                f"invalid_action={invalid_action!r}: must be one of {list(INVALID_ACTION_RULES)}"
+            )
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode={render_mode!r}: must be one of {self.metadata['render_modes']}"
+            )
+        if isinstance(metrics, str):
+            raise ValueError(f"metrics={metrics!r}: expected a sequence of metric names")
+        self.observation_kind = make_observation(observation, self.config, capacity, k)
+        self.observation_space = self.observation_kind.space
+        self.action_space = spaces.Discrete(self.observation_kind.n_actions)
+        self.reward_weights = reward_weights(reward)
+        self.invalid_action = invalid_action
+        self.metrics = tuple(metrics)
+        self.render_mode = render_mode
+        self.render_scale = render_scale
+        self.sim: Simulation | None = None
+        self._window: HumanWindow | None = None
+
+    @classmethod
+    def from_config(cls, config: QBMConfig, **options: Any) -> QBMEnv:
+        """An env for ``config``; ``options`` are the env's own arguments (``observation``...)."""
+        return cls(**config.to_dict(), **options)
+
+    # ----------------------------------------------------------------- Gymnasium API
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Any, dict[str, Any]]:
+        super().reset(seed=seed)
+        options = dict(options or {})
+        unknown = sorted(set(options) - {"z"})
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {unknown}; valid: ['z']")
+        if options.get("z") is not None:
+            self.sim = Simulation(self.config, z=options["z"])
+        else:
+            # The realization is the first draw of the env's generator (MODEL.md §3).
+            self.sim = Simulation(self.config, rng=self.np_random)
+        self._refresh()
+        self._energy = self._energy_now()
+        self._energy_start = self._energy
+        self._log_strength = self._view.log_y_min
+        self._elapsed = 0
+        if self.render_mode == "human":
+            self.render()
+        return self._observe(), self._info(bond=-1, valid=True, components=None, end=False)
+
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        sim = self._running()
+        view = self._view
+        a = int(np.asarray(action).item())
+        valid = 0 <= a < len(self._valid) and bool(self._valid[a])
+        if valid:
+            pos = int(self._slots[a])
+        elif self.invalid_action == "error":
+            raise InvalidActionError(
+                f"action {a} names no valid interface bond; valid actions: "
+                f"{np.flatnonzero(self._valid).tolist()[:20]} (see action_masks())"
+            )
+        elif self.invalid_action == "noop":
+            pos = -1
+        else:
+            pos = self._extremal_position()
+        bond = -1
+        log_y_chosen = view.log_y_min
+        energy_after = self._energy
+        if pos >= 0:
+            bond = int(view.bonds[pos])
+            log_y_chosen = float(view.log_y[pos])
+            sim.break_bond(bond)
+            self._refresh()
+            energy_after = self._energy_now()
+        new_min = self._view.log_y_min
+        log_strength = (
+            max(self._log_strength, new_min) if math.isfinite(new_min) else (self._log_strength)
+        )
+        t = Transition(
+            broke=pos >= 0,
+            invalid=not valid,
+            log_y_min=view.log_y_min,
+            log_y_chosen=log_y_chosen,
+            log_strength_before=self._log_strength,
+            log_strength_after=log_strength,
+            energy_before=self._energy,
+            energy_after=energy_after,
+            energy_start=self._energy_start,
+        )
+        reward, components = evaluate(self.reward_weights, t)
+        self._log_strength = log_strength
+        self._energy = energy_after
+        self._elapsed += 1
+        terminated = sim.stop_reason in ("disconnected", "unloaded")
+        truncated = sim.stop_reason == "max_steps"
+        limit = self.spec.max_episode_steps if self.spec is not None else None
+        end = terminated or truncated or (limit is not None and self._elapsed >= limit)
+        info = self._info(bond=bond, valid=valid, components=components, end=end)
+        if self.render_mode == "human":
+            self.render()
+        return self._observe(), reward, terminated, truncated, info
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode (give one to the constructor)")
+            return None
+        sim = self._started()
+        view = self._view
+        frame = draw_frame(
+            sim.lattice, sim.broken, view.bonds, view.log_y_gap, view.loaded, self.render_scale
+        )
+        if self.render_mode == "rgb_array":
+            return frame
+        if self._window is None:
+            self._window = HumanWindow(self.metadata["render_fps"])
+        self._window.show(
+            frame, f"QBM {sim.lattice.width}x{sim.lattice.height}: {sim.n_broken} broken"
+        )
+        return None
+
+    def close(self) -> None:
+        if self._window is not None:
+            self._window.close()
+            self._window = None
+
+    # ----------------------------------------------------------------- agent helpers
+    def action_masks(self) -> np.ndarray:
+        """Boolean mask of the valid actions (sb3-contrib ``MaskablePPO`` convention)."""
+        self._started()
+        return self._valid.copy()
+
+    def extremal_action(self) -> int:
+        """The action that breaks the extremal bond (smallest ``y``, ties: lowest bond id)."""
+        self._running()
+        pos = self._extremal_position()
+        slots = np.flatnonzero(self._slots == pos)
+        return int(slots[0])
+
+    def action_candidates(self) -> ActionCandidates:
+        """The valid actions of the current state, with the bonds' ``y``, energy and threshold."""
+        self._started()
+        actions = np.flatnonzero(self._valid)
+        pos = self._slots[actions]
+        v = self._view
+        return ActionCandidates(
+            actions=actions,
+            bonds=v.bonds[pos],
+            log_y=v.log_y[pos],
+            log_energy=v.log_energy[pos],
+            log_threshold=v.log_threshold[pos],
+        )
+
+    def action_of_bond(self, bond: int) -> int:
+        """The action that breaks ``bond`` (-1 if no valid action does)."""
+        self._started()
+        hit = np.flatnonzero(self._valid & (self._slots >= 0))
+        bonds = self._view.bonds[self._slots[hit]]
+        match = hit[bonds == bond]
+        return int(match[0]) if len(match) else -1
+
+    def crack_metrics(self) -> dict[str, Any]:
+        """Metrics of the crack so far: :data:`BASIC_METRICS` and the configured ``metrics``."""
+        sim = self._started()
+        logy = np.asarray(sim.history.logy_min, dtype=float)
+        finite = logy[np.isfinite(logy)]
+        out: dict[str, Any] = {
+            "n_broken": int(sim.n_broken),
+            "n_steps": int(sim.n_steps),
+            "stop_reason": sim.stop_reason,
+            "log_strength": float(finite.max()) if len(finite) else float("nan"),
+        }
+        extra = [m for m in self.metrics if m not in out]
+        if extra:
+            try:
+                from qbm_env.measure import measure_crack
+            except ImportError as exc:
+                raise ImportError(
+                    f"metrics {extra} need qbm_env.measure, which cannot be imported: {exc}"
+                ) from exc
+            out.update(measure_crack(sim, metrics=tuple(extra)))
+        return out
+
+    # ----------------------------------------------------------------- internals
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        state["_window"] = None  # a window does not travel; a new one opens on render
+        return state
+
+    def _started(self) -> Simulation:
+        if self.sim is None:
+            raise gym.error.ResetNeeded("call reset() before using the env")
+        return self.sim
+
+    def _running(self) -> Simulation:
+        sim = self._started()
+        if sim.done:
+            raise gym.error.ResetNeeded(f"the episode has ended ({sim.stop_reason}); call reset()")
+        return sim
+
+    def _refresh(self) -> None:
+        assert self.sim is not None
+        self._view: InterfaceView = read_view(self.sim)
+        self._slots = self.observation_kind.positions(self._view)
+        valid = np.zeros(len(self._slots), dtype=bool)
+        if not self.sim.done:
+            have = self._slots >= 0
+            valid[have] = self._view.loaded[self._slots[have]]
+        self._valid = valid
+
+    def _extremal_position(self) -> int:
+        # argmin keeps the first of equal values: the lowest bond id (view bonds increase).
+        return int(np.argmin(self._view.log_y))
+
+    def _energy_now(self) -> float:
+        sim = self.sim
+        assert sim is not None
+        if sim.solver is None or sim.stop_reason == "disconnected":
+            # eta = 0 makes no solve; a disconnected sample carries no load at all.
+            return 0.0
+        return float(sim.elastic_energy())
+
+    def _observe(self) -> Any:
+        assert self.sim is not None
+        return self.observation_kind.observe(self.sim, self._view, self._slots)
+
+    def _info(
+        self, bond: int, valid: bool, components: dict[str, float] | None, end: bool
+    ) -> dict[str, Any]:
+        assert self.sim is not None
+        info: dict[str, Any] = {
+            "bond": bond,
+            "valid_action": valid,
+            "n_broken": self.sim.n_broken,
+            "interface_size": len(self._view.bonds),
+            "log_y_min": self._view.log_y_min,
+        }
+        if components is not None:
+            info["reward_components"] = dict(components)
+        if end:
+            info["stop_reason"] = self.sim.stop_reason
+            info["crack"] = self.crack_metrics()
+        return info
