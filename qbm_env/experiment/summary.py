@@ -144,10 +144,16 @@ def _floats(values: Iterable[Any]) -> list[float]:
     return [float(v) for v in values if v is not None]
 
 
+# Order of the parameters in tables and in the sorting of points.
+PARAM_ORDER = ("width", "height", "eta", "a", "beta", "alpha", "interface", "boundary")
+
+
 def _sort_key(params: Mapping[str, Any]) -> tuple[Any, ...]:
+    names = [k for k in PARAM_ORDER if k in params] + sorted(set(params) - set(PARAM_ORDER))
+    # (is-text, number, text) so that numbers, None and strings never compare with each other
     return tuple(
-        (k, str(v) if not isinstance(v, int | float) else v)
-        for k, v in sorted(params.items(), key=lambda kv: kv[0])
+        (isinstance(v, str) or v is None, v if isinstance(v, int | float) else 0, str(v))
+        for v in (params[k] for k in names)
     )
 
 
@@ -158,7 +164,7 @@ def varied_params(summaries: Sequence[PointSummary]) -> list[str]:
     names = [k for k in summaries[0].params if len({_hashable(s.params[k]) for s in summaries}) > 1]
     if "width" in names and all(s.params["width"] == s.params["height"] for s in summaries):
         names = ["size"] + [k for k in names if k not in ("width", "height")]
-    order = ["size", "width", "height", "eta", "a", "beta", "alpha", "interface", "boundary"]
+    order = ["size", *PARAM_ORDER]
     return sorted(names, key=lambda k: (order.index(k) if k in order else len(order), k))
 
 
