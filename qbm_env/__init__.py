@@ -14,3 +14,18 @@ __all__ = [
     "run_realization",
 ]
 __version__ = "0.1.0"
+
+
+def _register_envs() -> None:
+    """Register ``QBM-v0`` with Gymnasium if it is installed (the physics core needs it not)."""
+    import importlib.util
+
+    if importlib.util.find_spec("gymnasium") is None:
+        return
+    from qbm_env.envs import register_envs
+
+    register_envs()
+
+
+_register_envs()
+del _register_envs
