@@ -104,8 +104,16 @@ class QBMEnv(gym.Env[Any, np.int64]):
     | interface | orientation_y | (C,) | float32 | 0 | 1 | bond unit vector, y |
     | interface | mask | (C,) | int8 | 0 | 1 | valid action (same as action_masks) |
     | interface | bond_id | (C,) | int64 | -1 | n_bonds - 1 | bond index, -1 in padding |
-    | image | - | (12, H, W) | uint8 | 0 | 255 | per orientation: broken, interface, field, threshold |
-    | candidates | - | (9 * k + 3,) | float32 | -1e6 | 1e6 | k rows (valid, log_y_gap, log_y, log_energy, log_threshold, x, y, orientation_x, orientation_y), then broken, interface and loaded fractions |
+    | image | - | (12, H, W) | uint8 | 0 | 255 | 4 channels per bond orientation (1) |
+    | candidates | - | (9 * k + 3,) | float32 | -1e6 | 1e6 | k rows of 9 features, 3 globals (2) |
+
+    (1) Orientation ``o`` (0 horizontal, 1 and 2 the first and second upward bond of a node)
+    at the node's pixel ``(r, c)``, channels ``4o .. 4o+3``: broken (255), interface (255
+    loaded, 128 zero-energy), field (``1 + 254 (log10(V/V_ref) + 4) / 6`` clipped to
+    ``[1, 255]``; 0 if ``eta = 0``), threshold (``255 z``).
+    (2) The ``k`` loaded interface bonds of smallest ``y``, best first, each ``valid,
+    log_y_gap, log_y, log_energy, log_threshold, x, y, orientation_x, orientation_y``; then
+    the broken, interface and loaded-interface bond counts over ``n_bonds``.
 
     Every value is finite (logs are clipped to ``[-1e6, 1e6]``).
 
@@ -142,8 +150,8 @@ class QBMEnv(gym.Env[Any, np.int64]):
     interface bond carries load). Truncated when the config's ``max_steps`` stops the run or
     at the registered step limit (``max_episode_steps``). At the end ``info["stop_reason"]``
     and ``info["crack"]`` hold the crack metrics: the cheap ``n_broken``, ``n_steps``,
-    ``stop_reason`` and ``log_strength`` always, and those named in ``metrics`` from
-    ``qbm_env.measure.measure_crack``.
+    ``stop_reason`` and ``log_strength`` always, and from ``qbm_env.measure.measure_crack``
+    those named in ``metrics`` (default ``None``: its cheap defaults, when available).
 
     ## Arguments
 
@@ -156,7 +164,8 @@ class QBMEnv(gym.Env[Any, np.int64]):
     - ``k``: candidates of the compact kind (default 8);
     - ``reward``: preset name or weights (default ``"regret"``);
     - ``invalid_action``: ``"extremal"`` (default), ``"noop"`` or ``"error"``;
-    - ``metrics``: extra ``measure_crack`` metric names reported at the end (default none);
+    - ``metrics``: ``measure_crack`` metric names reported at the end (default ``None``: its
+      cheap defaults; ``()``: only the env's own);
     - ``render_mode``: ``"rgb_array"`` or ``"human"``; ``render_scale``: pixels per spacing.
 
     ``gym.make("QBM-v0", width=32, height=32, observation="candidates")``.
@@ -191,7 +200,7 @@ class QBMEnv(gym.Env[Any, np.int64]):
         k: int = 8,
         reward: str | Mapping[str, float] = "regret",
         invalid_action: str = "extremal",
-        metrics: Sequence[str] = (),
+        metrics: Sequence[str] | None = None,
         render_mode: str | None = None,
         render_scale: int | None = None,
     ) -> None:
@@ -221,13 +230,13 @@ class QBMEnv(gym.Env[Any, np.int64]):
                 f"render_mode={render_mode!r}: must be one of {self.metadata['render_modes']}"
             )
         if isinstance(metrics, str):
-            raise ValueError(f"metrics={metrics!r}: expected a sequence of metric names")
+            raise ValueError(f"metrics={metrics!r}: expected a sequence of metric names or None")
         self.observation_kind = make_observation(observation, self.config, capacity, k)
         self.observation_space = self.observation_kind.space
         self.action_space = spaces.Discrete(self.observation_kind.n_actions)
         self.reward_weights = reward_weights(reward)
         self.invalid_action = invalid_action
-        self.metrics = tuple(metrics)
+        self.metrics = None if metrics is None else tuple(metrics)
         self.render_mode = render_mode
         self.render_scale = render_scale
         self.sim: Simulation | None = None
@@ -373,7 +382,11 @@ class QBMEnv(gym.Env[Any, np.int64]):
         return int(match[0]) if len(match) else -1
 
     def crack_metrics(self) -> dict[str, Any]:
-        """Metrics of the crack so far: :data:`BASIC_METRICS` and the configured ``metrics``."""
+        """Metrics of the crack so far: :data:`BASIC_METRICS` and those of ``metrics``.
+
+        With ``metrics=None`` the cheap defaults of ``qbm_env.measure.measure_crack`` are
+        added when that module is available; named metrics need it.
+        """
         sim = self._started()
         logy = np.asarray(sim.history.logy_min, dtype=float)
         finite = logy[np.isfinite(logy)]
@@ -383,6 +396,13 @@ class QBMEnv(gym.Env[Any, np.int64]):
             "stop_reason": sim.stop_reason,
             "log_strength": float(finite.max()) if len(finite) else float("nan"),
         }
+        if self.metrics is None:
+            try:
+                from qbm_env.measure import measure_crack
+            except ImportError:
+                return out
+            out.update(measure_crack(sim))
+            return out
         extra = [m for m in self.metrics if m not in out]
         if extra:
             try:
