@@ -1,0 +1,541 @@
+"""The fast exact solver: the intact lattice's Green's function plus a low-rank crack correction.
+
+Notation (free degrees of freedom, grips eliminated): ``K0`` is the stiffness of the intact
+lattice, symmetric positive definite for ``alpha > 0, beta >= 0`` (the triangular lattice
+with central forces is rigid between clamped grips), and ``G = K0^-1``. A bond ``b`` with
+nodes ``i, j`` has the local deformation ``d_b = (d.r, d.t)``, ``d = u_i - u_j``, and energy
+``V_b = d_b^T S d_b`` with ``S = diag(alpha, beta)`` (only ``d.r`` and ``alpha`` when
+``beta = 0``). ``d0`` is the deformation of the intact equilibrium ``u0``.
+
+Breaking the set ``C`` of bonds removes ``sum_C B_c^T S B_c`` from ``K0`` (rank 2 per bond,
+rank 1 if ``beta = 0``). Writing ``w = S d_C`` (the forces the broken bonds would carry),
+the equilibrium is ``u = u0 + G B_C^T w`` with
+
+    M w = d0_C,     M = S^-1 - B_C G B_C^T     (the capacitance matrix),
+
+Sherman-Morrison-Woodbury in bond space. ``M`` is symmetric positive semi-definite (it is
+congruent to a Schur complement of the cracked stiffness) and singular exactly when the
+cracked lattice has zero modes: a piece cut loose, or a ``beta = 0`` mechanism. The total
+energy is ``E = E0 - 1/2 w . d0_C``.
+
+Each break borders ``M`` by one or two rows, so its Cholesky factor grows by one row per
+variable at ``O(m^2)`` (``m`` variables so far). For a positive semi-definite matrix a zero
+Schur pivot means the new column is a combination of the earlier ones in every later row
+too, so that variable is dropped for good (its ``w`` component is 0): all solutions of a
+singular ``M w = d0_C`` give the same intact-bond energies, because they differ by a zero
+mode of the cracked stiffness, which stretches no intact bond. A pivot counts as zero below
+``PIVOT_TOL`` times the variable's compliance ``1/alpha`` or ``1/beta``: round-off puts
+genuine zeros near 1e-15 of it, while the smallest genuine pivots (a piece held by the
+non-central springs alone) are of order ``beta/alpha``, so ``beta/alpha`` down to about
+1e-9 is resolved (tested at 1e-8).
+
+Only the displacements of *tracked* nodes (the nodes of every bond whose energy was asked
+for, i.e. the growth interface, and of the crack) are kept: the matrix ``P`` with
+``P[t, v] = (G B_v^T)[t]``, one row pair per tracked node and one column per kept variable.
+A step costs ``O(m^2 + T m)`` (``T`` tracked nodes), independent of the lattice size. Each
+step solves the capacitance system afresh from exact entries of ``G``, so nothing drifts.
+
+Where ``G`` comes from:
+
+- periodic boundary: ``G`` is invariant under a shift by two rows, so the responses to unit
+  forces on the nodes of rows 0 and 1 (a table of ``2W x n_nodes`` 2x2 blocks) give every
+  entry. The table does not depend on the disorder, the grips or the strain; it is built
+  once per geometry and ``(alpha, beta)`` and kept in the on-disk cache
+  (:mod:`qbm_env.elastic.cache`), shared by every realization and process;
+- free boundary (no such symmetry), or a periodic table larger than ``TABLE_MAX_BYTES``:
+  ``K0`` is factorised once per process and the response to a node is solved for the first
+  time that node joins the crack.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import ClassVar
+
+import numpy as np
+import scipy.linalg.blas as blas
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from qbm_env.config import QBMConfig
+from qbm_env.elastic.base import ElasticSolver
+from qbm_env.elastic.cache import cache_dir, entry_name, load_or_build
+from qbm_env.elastic.stiffness import stiffness_matrix
+from qbm_env.lattice import Lattice
+
+PIVOT_TOL = 1e-11
+TABLE_MAX_BYTES = 3 << 30
+# Column store of the factorised Green's function (free boundary): above this it is emptied
+# and refilled on demand, so that a long-lived process does not grow without bound.
+COLUMN_STORE_MAX_BYTES = 2 << 30
+TABLE_VERSION = 1
+_RHS_CHUNK = 64
+
+
+class Green:
+    """The Green's function ``G = K0^-1`` of the intact lattice, as 2x2 node blocks.
+
+    ``pairs(p, q)[k, a, b]`` is the displacement component ``a`` of node ``p[k]`` under a
+    unit force in direction ``b`` on node ``q[k]``; zero if either node is a grip node.
+    """
+
+    n_nodes: int
+
+    def pairs(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def from_source(self, p: np.ndarray, q: int) -> np.ndarray:
+        """``pairs(p, [q] * len(p))``."""
+        return self.pairs(p, np.full(len(p), q, dtype=np.int64))
+
+    def intact_displacement(self, u_grip: np.ndarray) -> np.ndarray:
+        """The intact equilibrium ``u0`` (n_nodes, 2) for the prescribed grip displacement."""
+        raise NotImplementedError
+
+
+def _free_stiffness(
+    lattice: Lattice, alpha: float, beta: float
+) -> tuple[sp.csr_matrix, np.ndarray]:
+    """Full intact stiffness ``K`` and the free degrees of freedom (non-grip nodes)."""
+    from qbm_env.elastic.stiffness import bond_blocks
+
+    K = stiffness_matrix(lattice, bond_blocks(lattice, alpha, beta), np.ones(lattice.n_bonds, bool))
+    free = np.flatnonzero(np.repeat(lattice.grip == 0, 2))
+    return K, free
+
+
+def _grip_force(K: sp.csr_matrix, free: np.ndarray, u_grip: np.ndarray) -> np.ndarray:
+    """Force ``f = -K_fg u_g`` on the free degrees of freedom."""
+    return -(K @ u_grip.ravel())[free]
+
+
+def _factorise(K: sp.csr_matrix, free: np.ndarray) -> spla.SuperLU:
+    # K0 restricted to the free dofs is symmetric positive definite (see the module doc).
+    return spla.splu(K[free][:, free].tocsc(), permc_spec="MMD_AT_PLUS_A")
+
+
+def _solve_refined(lu: spla.SuperLU, Kff: sp.csr_matrix, rhs: np.ndarray) -> np.ndarray:
+    """``K0^-1 rhs`` with one step of iterative refinement (``G`` to full precision)."""
+    x = lu.solve(rhs)
+    x += lu.solve(rhs - Kff @ x)
+    return x
+
+
+class PeriodicGreen(Green):
+    """``G`` of the periodic lattice from the table of responses to rows 0 and 1.
+
+    ``table[s, p, a, b]``: response of node ``p`` to a force on node ``s`` (``s < 2W``).
+    A node ``q`` in row ``r`` is the image of ``q - 2 floor(r/2) W`` in rows 0-1 under the
+    shift by ``2 floor(r/2)`` rows, and so is every target node, modulo the height.
+    """
+
+    def __init__(self, lattice: Lattice, table: np.ndarray, stiffness: sp.csr_matrix) -> None:
+        self.width = lattice.width
+        self.n_nodes = lattice.n_nodes
+        self.table = np.asarray(table)  # plain view: memmap indexing has extra overhead
+        self._lattice = lattice
+        self._K = stiffness
+
+    def pairs(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:
+        shift = (q // (2 * self.width)) * (2 * self.width)
+        return self.table[q - shift, (p - shift) % self.n_nodes]
+
+    def from_source(self, p: np.ndarray, q: int) -> np.ndarray:
+        shift = (q // (2 * self.width)) * (2 * self.width)
+        return self.table[q - shift, (p - shift) % self.n_nodes]
+
+    def intact_displacement(self, u_grip: np.ndarray) -> np.ndarray:
+        # u0 = G f with f = -K_fg u_g. The grips are invariant under the two-row shift, so
+        # u0 is too: compute rows 0-1 and repeat them.
+        lat = self._lattice
+        f = -(self._K @ u_grip.ravel()).reshape(-1, 2)
+        f[lat.grip != 0] = 0.0
+        src = np.flatnonzero(np.abs(f).max(axis=1) > 0)
+        base = np.arange(2 * self.width)
+        u = np.zeros((self.n_nodes, 2))
+        if len(src):
+            blocks = self.pairs(np.repeat(base, len(src)), np.tile(src, len(base)))
+            blocks = blocks.reshape(len(base), len(src), 2, 2)
+            u[:] = np.tile(np.einsum("psab,sb->pa", blocks, f[src]), (lat.height // 2, 1))
+        u[lat.grip != 0] = u_grip[lat.grip != 0]
+        return u
+
+
+class FactorGreen(Green):
+    """``G`` column by column from a sparse factorisation of ``K0`` (any boundary).
+
+    The response to a node is solved the first time the node is asked for as a source and
+    kept (2 solves per node); the store is emptied when it outgrows
+    ``COLUMN_STORE_MAX_BYTES``.
+    """
+
+    def __init__(self, lattice: Lattice, alpha: float, beta: float) -> None:
+        self.n_nodes = lattice.n_nodes
+        self._lattice = lattice
+        K, free = _free_stiffness(lattice, alpha, beta)
+        self._K = K
+        self._free = free
+        self._Kff = K[free][:, free].tocsr()
+        self._lu = _factorise(K, free)
+        self._free_pos = np.full(2 * lattice.n_nodes, -1, dtype=np.int64)
+        self._free_pos[free] = np.arange(len(free))
+        self._lock = threading.Lock()
+        self._reset()
+
+    def _reset(self) -> None:
+        # slot 0 is the zero response (grip sources)
+        self._slot = np.full(self.n_nodes, -1, dtype=np.int64)
+        self._slot[self._lattice.grip != 0] = 0
+        self._cols = np.zeros((16, self.n_nodes, 2, 2))
+        self._n_slots = 1
+
+    def _ensure(self, q: np.ndarray) -> None:
+        need = np.unique(q[self._slot[q] < 0])
+        if not len(need):
+            return
+        max_slots = max(16, COLUMN_STORE_MAX_BYTES // (32 * self.n_nodes))
+        if self._n_slots + len(need) > max_slots:
+            keep = np.unique(q)
+            self._reset()
+            need = keep[self._slot[keep] < 0]
+        start = self._n_slots
+        stop = start + len(need)
+        if stop > len(self._cols):
+            grown = np.zeros((max(stop, 2 * len(self._cols)), self.n_nodes, 2, 2))
+            grown[:start] = self._cols[:start]
+            self._cols = grown
+        for lo in range(0, len(need), _RHS_CHUNK // 2):
+            nodes = need[lo : lo + _RHS_CHUNK // 2]
+            rhs = np.zeros((len(self._free), 2 * len(nodes)))
+            for b in range(2):
+                rhs[self._free_pos[2 * nodes + b], 2 * np.arange(len(nodes)) + b] = 1.0
+            x = _solve_refined(self._lu, self._Kff, rhs)
+            full = np.zeros((2 * self.n_nodes, 2 * len(nodes)))
+            full[self._free] = x
+            # full[2p + a, 2k + b] -> cols[slot k, p, a, b]
+            blk = full.reshape(self.n_nodes, 2, len(nodes), 2).transpose(2, 0, 1, 3)
+            self._cols[start + lo : start + lo + len(nodes)] = blk
+        self._slot[need] = np.arange(start, stop)
+        self._n_slots = stop
+
+    def pairs(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:
+        with self._lock:
+            self._ensure(q)
+            return self._cols[self._slot[q], p]
+
+    def from_source(self, p: np.ndarray, q: int) -> np.ndarray:
+        with self._lock:
+            self._ensure(np.array([q], dtype=np.int64))
+            return self._cols[self._slot[q]][p]
+
+    def intact_displacement(self, u_grip: np.ndarray) -> np.ndarray:
+        u = u_grip.copy().ravel()
+        u[self._free] = _solve_refined(
+            self._lu, self._Kff, _grip_force(self._K, self._free, u_grip)
+        )
+        return u.reshape(-1, 2)
+
+
+def build_periodic_table(lattice: Lattice, alpha: float, beta: float, out: np.ndarray) -> None:
+    """Fill ``out`` (2W, n_nodes, 2, 2) with the responses to unit forces on rows 0 and 1."""
+    K, free = _free_stiffness(lattice, alpha, beta)
+    Kff = K[free][:, free].tocsr()
+    lu = _factorise(K, free)
+    free_pos = np.full(2 * lattice.n_nodes, -1, dtype=np.int64)
+    free_pos[free] = np.arange(len(free))
+    W = lattice.width
+    sources = np.flatnonzero(lattice.grip[: 2 * W] == 0)
+    out[...] = 0.0
+    per = _RHS_CHUNK // 2
+    for lo in range(0, len(sources), per):
+        nodes = sources[lo : lo + per]
+        rhs = np.zeros((len(free), 2 * len(nodes)))
+        for b in range(2):
+            rhs[free_pos[2 * nodes + b], 2 * np.arange(len(nodes)) + b] = 1.0
+        x = _solve_refined(lu, Kff, rhs)
+        full = np.zeros((2 * lattice.n_nodes, 2 * len(nodes)))
+        full[free] = x
+        out[nodes] = full.reshape(lattice.n_nodes, 2, len(nodes), 2).transpose(2, 0, 1, 3)
+
+
+def table_key(lattice: Lattice, alpha: float, beta: float) -> dict[str, object]:
+    """Everything the periodic table depends on (the disorder, grips and strain do not enter)."""
+    return {
+        "kind": "green-periodic-rows01",
+        "version": TABLE_VERSION,
+        "width": lattice.width,
+        "height": lattice.height,
+        "boundary": lattice.boundary,
+        "alpha": float(alpha).hex(),
+        "beta": float(beta).hex(),
+        "dtype": "float64",
+    }
+
+
+def table_bytes(width: int, height: int) -> int:
+    """Size of the periodic table of a ``width x height`` lattice."""
+    return 2 * width * width * height * 4 * 8
+
+
+_GREENS: dict[tuple[object, ...], Green] = {}
+_GREENS_LOCK = threading.Lock()
+LAST_BUILD: dict[str, float] = {}
+
+
+def green_for(lattice: Lattice, config: QBMConfig) -> Green:
+    """The (process-wide shared) Green's function for a lattice and ``(alpha, beta)``.
+
+    Periodic lattices whose table fits ``TABLE_MAX_BYTES`` use the on-disk cache; the
+    others a factorisation made once per process.
+    """
+    periodic = lattice.boundary == "periodic"
+    use_table = periodic and table_bytes(lattice.width, lattice.height) <= TABLE_MAX_BYTES
+    folder = cache_dir(config.cache_dir) if use_table else None
+    mem_key = (
+        lattice.width,
+        lattice.height,
+        lattice.boundary,
+        float(config.alpha),
+        float(config.beta),
+        str(folder),
+    )
+    with _GREENS_LOCK:
+        green = _GREENS.get(mem_key)
+        if green is not None:
+            return green
+        t0 = time.perf_counter()
+        if use_table:
+            assert folder is not None
+            key = table_key(lattice, config.alpha, config.beta)
+            name = entry_name(f"green-periodic-{lattice.width}x{lattice.height}", key)
+            shape = (2 * lattice.width, lattice.n_nodes, 2, 2)
+            table, built = load_or_build(
+                folder,
+                name,
+                key,
+                shape,
+                "float64",
+                lambda out: build_periodic_table(lattice, config.alpha, config.beta, out),
+            )
+            K = _free_stiffness(lattice, config.alpha, config.beta)[0]
+            green = PeriodicGreen(lattice, table, K)
+            LAST_BUILD.update(seconds=time.perf_counter() - t0, built=float(built))
+        else:
+            green = FactorGreen(lattice, config.alpha, config.beta)
+            LAST_BUILD.update(seconds=time.perf_counter() - t0, built=1.0)
+        _GREENS[mem_key] = green
+        return green
+
+
+def clear_memory_cache() -> None:
+    """Forget the Green's functions held by this process (the disk cache stays)."""
+    with _GREENS_LOCK:
+        _GREENS.clear()
+
+
+class WoodburySolver(ElasticSolver):
+    """Exact equilibrium after each break by a bond-space Woodbury update (see module doc).
+
+    Energies agree with :class:`~qbm_env.elastic.direct.DirectSolver` to round-off; a step
+    costs ``O(m^2 + T m)`` for ``m`` crack variables and ``T`` tracked nodes.
+    """
+
+    name: ClassVar[str] = "woodbury"
+
+    def __init__(self, lattice: Lattice, config: QBMConfig, green: Green | None = None) -> None:
+        super().__init__(lattice, config)
+        self.green = green if green is not None else green_for(lattice, config)
+        self.alpha = float(config.alpha)
+        self.beta = float(config.beta)
+        self.n_comp = 1 if self.beta == 0 else 2
+        self._compliance = np.array([1.0 / self.alpha, 1.0 / self.beta if self.beta else 0.0])
+        r = lattice.unit
+        # comp_vec[b, k]: r-hat (k = 0) and t-hat (k = 1) of bond b
+        self._comp_vec = np.stack([r, np.column_stack([-r[:, 1], r[:, 0]])], axis=1)
+        self.u0 = self.green.intact_displacement(self.u_grip)
+        d = self.u0[lattice.bonds[:, 0]] - self.u0[lattice.bonds[:, 1]]
+        along = np.einsum("bi,bi->b", d, r)
+        across = d[:, 1] * r[:, 0] - d[:, 0] * r[:, 1]
+        self._d0 = np.stack([along, across], axis=1)
+        self.energy0 = 0.5 * float(np.sum(self.alpha * along**2 + self.beta * across**2))
+        n = lattice.n_nodes
+        # tracked nodes
+        self._row = np.full(n, -1, dtype=np.int64)
+        self._nodes = np.zeros(64, dtype=np.int64)
+        self._n_tracked = 0
+        # kept variables
+        cap = 64
+        self._var_i = np.zeros(cap, dtype=np.int64)
+        self._var_j = np.zeros(cap, dtype=np.int64)
+        self._var_ri = np.zeros(cap, dtype=np.int64)  # tracked rows of var_i, var_j
+        self._var_rj = np.zeros(cap, dtype=np.int64)
+        self._var_e = np.zeros((cap, 2))
+        self._var_d0 = np.zeros(cap)
+        self._m = 0
+        self._P = np.zeros((128, cap))
+        self._L = np.zeros(cap * (cap + 1) // 2)  # packed rows of the Cholesky factor
+        self._y = np.zeros(cap)
+        self._w: np.ndarray | None = np.zeros(0)
+        self._U: np.ndarray | None = None
+        self.n_dropped = 0
+        self.min_kept_pivot = np.inf
+        self.max_dropped_pivot = 0.0
+
+    # ---------------------------------------------------------------- interface
+    def on_break(self, bond: int) -> None:
+        super().on_break(bond)
+        i, j = (int(x) for x in self.lattice.bonds[bond])
+        self._track(np.array([i, j], dtype=np.int64))
+        T = self._n_tracked
+        nodes = self._nodes[:T]
+        # displacements of the tracked nodes under unit forces on i and j: (T, 2, 2)
+        gdiff = self.green.from_source(nodes, i) - self.green.from_source(nodes, j)
+        ri, rj = self._row[i], self._row[j]
+        for k in range(self.n_comp):
+            e = self._comp_vec[bond, k]
+            col = gdiff @ e  # (T, 2): displacement field of the new variable
+            self._add_variable(i, j, e, self._d0[bond, k], self._compliance[k], col, ri, rj)
+        self._w = None
+        self._U = None
+
+    def bond_energy(self, bonds: np.ndarray) -> np.ndarray:
+        bonds = np.asarray(bonds, dtype=np.int64)
+        ends = self.lattice.bonds[bonds]
+        self._track(ends.ravel())
+        U = self._displacement_tracked()
+        d = U[self._row[ends[:, 0]]] - U[self._row[ends[:, 1]]]
+        r = self.lattice.unit[bonds]
+        along = d[:, 0] * r[:, 0] + d[:, 1] * r[:, 1]
+        V = self.alpha * along**2
+        if self.beta:
+            across = d[:, 1] * r[:, 0] - d[:, 0] * r[:, 1]
+            V += self.beta * across**2
+        V[~self.intact[bonds]] = 0.0
+        return V
+
+    def elastic_energy(self) -> float:
+        w = self._solve_w()
+        # E = E0 - 1/2 w . d0_C; round-off can leave a stress-free state a hair below 0
+        return max(0.0, self.energy0 - 0.5 * float(w @ self._var_d0[: self._m]))
+
+    # ---------------------------------------------------------------- internals
+    @property
+    def n_variables(self) -> int:
+        """Kept capacitance variables (broken-bond force components not dropped)."""
+        return self._m
+
+    def _solve_w(self) -> np.ndarray:
+        if self._w is None:
+            m = self._m
+            if m:
+                self._w = blas.dtpsv(m, self._L[: m * (m + 1) // 2], self._y[:m], trans=0)
+            else:
+                self._w = np.zeros(0)
+        return self._w
+
+    def _displacement_tracked(self) -> np.ndarray:
+        T = self._n_tracked
+        if self._U is None or len(self._U) != T:
+            w = self._solve_w()
+            U = self.u0[self._nodes[:T]].copy()
+            if self._m:
+                # einsum, not BLAS gemv: a threaded gemv on a busy 2-core machine is several
+                # times slower than this single-threaded loop at these sizes.
+                U += np.einsum("rv,v->r", self._P[: 2 * T, : self._m], w).reshape(T, 2)
+            self._U = U
+        return self._U
+
+    def _add_variable(
+        self,
+        i: int,
+        j: int,
+        e: np.ndarray,
+        d0: float,
+        compliance: float,
+        col: np.ndarray,
+        ri: int,
+        rj: int,
+    ) -> None:
+        m = self._m
+        # column of H = B G B^T for the new variable against the kept ones, and its diagonal
+        dc = col[self._var_ri[:m]] - col[self._var_rj[:m]]
+        h = np.einsum("vk,vk->v", dc, self._var_e[:m])
+        gamma = compliance - float((col[ri] - col[rj]) @ e)
+        # M = S^-1 - H: off-diagonal -h, diagonal gamma; bordered Cholesky row l, pivot
+        if m:
+            row = blas.dtpsv(m, self._L[: m * (m + 1) // 2], -h, trans=1)
+            piv2 = gamma - float(row @ row)
+        else:
+            row = np.zeros(0)
+            piv2 = gamma
+        rel = piv2 / compliance
+        if rel <= PIVOT_TOL:
+            # M is PSD: a zero Schur pivot makes this variable dependent on the kept ones
+            # in every future row as well, so it is dropped for good (w component 0).
+            self.n_dropped += 1
+            self.max_dropped_pivot = max(self.max_dropped_pivot, rel)
+            return
+        self.min_kept_pivot = min(self.min_kept_pivot, rel)
+        piv = np.sqrt(piv2)
+        self._reserve_vars(m + 1)
+        start = m * (m + 1) // 2
+        self._L[start : start + m] = row
+        self._L[start + m] = piv
+        self._y[m] = (d0 - float(row @ self._y[:m])) / piv
+        T = self._n_tracked
+        self._P[: 2 * T, m] = col.ravel()
+        self._var_i[m], self._var_j[m] = i, j
+        self._var_ri[m], self._var_rj[m] = ri, rj
+        self._var_e[m] = e
+        self._var_d0[m] = d0
+        self._m = m + 1
+
+    def _track(self, nodes: np.ndarray) -> None:
+        """Add rows of ``P`` for nodes not tracked yet."""
+        new = np.unique(nodes[self._row[nodes] < 0])
+        if not len(new):
+            return
+        T = self._n_tracked
+        T2 = T + len(new)
+        if T2 > len(self._nodes):
+            cap = max(T2, 2 * len(self._nodes))
+            grown = np.zeros(cap, dtype=np.int64)
+            grown[:T] = self._nodes[:T]
+            self._nodes = grown
+        if 2 * T2 > self._P.shape[0]:
+            P = np.zeros((max(2 * T2, 2 * self._P.shape[0]), self._P.shape[1]))
+            P[: 2 * T, : self._m] = self._P[: 2 * T, : self._m]
+            self._P = P
+        self._nodes[T:T2] = new
+        self._row[new] = np.arange(T, T2)
+        m = self._m
+        if m:
+            p = np.repeat(new, m)
+            gi = self.green.pairs(p, np.tile(self._var_i[:m], len(new)))
+            gj = self.green.pairs(p, np.tile(self._var_j[:m], len(new)))
+            g = (gi - gj).reshape(len(new), m, 2, 2)
+            rows = np.einsum("tvab,vb->tav", g, self._var_e[:m])
+            self._P[2 * T : 2 * T2, :m] = rows.reshape(2 * len(new), m)
+        self._n_tracked = T2
+        self._U = None
+
+    def _reserve_vars(self, m: int) -> None:
+        cap = len(self._var_i)
+        if m <= cap:
+            return
+        new_cap = max(m, 2 * cap)
+        for name in ("_var_i", "_var_j", "_var_ri", "_var_rj", "_var_d0", "_y"):
+            old = getattr(self, name)
+            grown = np.zeros(new_cap, dtype=old.dtype)
+            grown[: len(old)] = old
+            setattr(self, name, grown)
+        e = np.zeros((new_cap, 2))
+        e[:cap] = self._var_e
+        self._var_e = e
+        L = np.zeros(new_cap * (new_cap + 1) // 2)
+        L[: len(self._L)] = self._L
+        self._L = L
+        P = np.zeros((self._P.shape[0], new_cap))
+        P[:, :cap] = self._P
+        self._P = P
