@@ -1,0 +1,282 @@
+"""The crack as a graph: broken bonds as edges between lattice nodes, unwrapped across the seam.
+
+Every measurement of MODEL.md §5 works on this graph. In the periodic case a bond that
+crosses the seam joins row ``H-1`` to the row-0 node one period *up*; :func:`unwrap`
+gives each crack node the vertical image (a multiple of the period) reached from the seed
+along a breadth-first spanning tree, so that the connected crack is drawn as one piece.
+The same tree defines, for every broken bond, the *winding increment* ``delta`` (how many
+periods a walk gains when it crosses the bond, beyond what the tree says): a cycle of the
+crack winds around the period ``sum(delta)`` times. :func:`edge_blocks` splits a graph into
+biconnected components (blocks), the tool behind the backbone.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.csgraph as csgraph
+
+from qbm_env.lattice import SQRT3_2, Lattice
+
+
+def bond_ids(lattice: Lattice, broken: object) -> np.ndarray:
+    """Sorted, unique broken-bond ids from a boolean mask or a sequence of bond ids.
+
+    Raises
+    ------
+    ValueError
+        If a mask has the wrong length or an id is out of range.
+    """
+    arr = np.asarray(broken)
+    if arr.dtype == bool:
+        if arr.shape != (lattice.n_bonds,):
+            raise ValueError(
+                f"broken mask has shape {arr.shape}: expected ({lattice.n_bonds},), one per bond"
+            )
+        return np.flatnonzero(arr).astype(np.int64)
+    ids = np.unique(arr.astype(np.int64).ravel())
+    if len(ids) and (ids[0] < 0 or ids[-1] >= lattice.n_bonds):
+        raise ValueError(f"broken bond ids must lie in [0, {lattice.n_bonds}); got {ids[[0, -1]]}")
+    return ids
+
+
+def check_lattice(lattice: Lattice) -> None:
+    """Reject the one lattice the crack graph cannot represent (periodic ``H = 2``).
+
+    With ``H = 2`` a node pair can be joined both directly and across the seam, so the
+    crack is a multigraph; every measurement here assumes a simple graph.
+    """
+    if lattice.boundary == "periodic" and lattice.height < 4:
+        raise ValueError(
+            f"periodic lattice with height {lattice.height}: crack measurements need H >= 4"
+        )
+
+
+def period_shift(lattice: Lattice) -> np.ndarray:
+    """The vertical period as a displacement, ``(0, H sqrt(3)/2)``."""
+    return np.array([0.0, lattice.height * SQRT3_2])
+
+
+@dataclass(frozen=True)
+class CrackGraph:
+    """Broken bonds of one crack as a graph on the lattice nodes.
+
+    Attributes
+    ----------
+    bonds : ndarray of int64, shape (m,)
+        Broken bond ids, increasing.
+    ends : ndarray of int64, shape (m, 2)
+        ``(visited node, partner)`` of each broken bond.
+    seam_step : ndarray of int64, shape (m,)
+        Periods gained going from ``ends[:, 0]`` to ``ends[:, 1]`` (1 on a seam bond, else 0).
+    level : ndarray of int64, shape (n_nodes,)
+        Vertical image of every node in the unwrapped crack (0 off the crack).
+    delta : ndarray of int64, shape (m,)
+        Winding increment ``level[i] + seam_step - level[j]`` of each bond ``i -> j``; zero on
+        the spanning tree, so a cycle winds ``sum(delta)`` times around the period.
+    """
+
+    lattice: Lattice
+    bonds: np.ndarray
+    ends: np.ndarray
+    seam_step: np.ndarray
+    level: np.ndarray
+    delta: np.ndarray
+
+    @property
+    def nodes(self) -> np.ndarray:
+        """Crack nodes (touched by a broken bond), increasing."""
+        return np.unique(self.ends)
+
+    @property
+    def coords(self) -> np.ndarray:
+        """Unwrapped coordinates of every lattice node, shape (n_nodes, 2)."""
+        return self.lattice.node_pos + self.level[:, None] * period_shift(self.lattice)
+
+    def adjacency(self, bonds_mask: np.ndarray | None = None) -> sp.csr_matrix:
+        """Symmetric node adjacency of the (selected) broken bonds; entry = bond id + 1."""
+        e = self.ends if bonds_mask is None else self.ends[bonds_mask]
+        b = self.bonds if bonds_mask is None else self.bonds[bonds_mask]
+        n = self.lattice.n_nodes
+        rows = np.concatenate([e[:, 0], e[:, 1]])
+        cols = np.concatenate([e[:, 1], e[:, 0]])
+        data = np.concatenate([b, b]) + 1
+        return sp.csr_matrix((data, (rows, cols)), shape=(n, n))
+
+
+def crack_graph(lattice: Lattice, broken: object) -> CrackGraph:
+    """Build the crack graph and unwrap it (breadth-first tree from the seed bond)."""
+    check_lattice(lattice)
+    bonds = bond_ids(lattice, broken)
+    ends = lattice.bonds[bonds]
+    seam_step = lattice.seam[bonds].astype(np.int64)
+    n = lattice.n_nodes
+    level = np.zeros(n, dtype=np.int64)
+    if lattice.boundary == "periodic" and seam_step.any():
+        level = _tree_levels(lattice, ends, seam_step)
+    delta = level[ends[:, 0]] + seam_step - level[ends[:, 1]]
+    return CrackGraph(lattice, bonds, ends, seam_step, level, delta)
+
+
+def _tree_levels(lattice: Lattice, ends: np.ndarray, seam_step: np.ndarray) -> np.ndarray:
+    """Vertical image of each node along a breadth-first spanning forest of the crack.
+
+    Each component's root keeps image 0: the seed bond's visited node for the component
+    holding the seed, the lowest node id for any other one. A virtual node joined to every
+    root lets one breadth-first search cover the whole forest.
+    """
+    n = lattice.n_nodes
+    touched = np.zeros(n, dtype=bool)
+    touched[ends.ravel()] = True
+    graph = sp.csr_matrix(
+        (np.ones(len(ends), dtype=np.int8), (ends[:, 0], ends[:, 1])), shape=(n, n)
+    )
+    _, label = csgraph.connected_components(graph, directed=False)
+    seed_node = int(lattice.bonds[lattice.seed_bond, 0])
+    crack_nodes = np.flatnonzero(touched)
+    first = {}
+    if touched[seed_node]:
+        first[int(label[seed_node])] = seed_node
+    for v in crack_nodes[np.unique(label[crack_nodes], return_index=True)[1]]:
+        first.setdefault(int(label[v]), int(v))
+    roots = np.array(sorted(first.values()), dtype=np.int64)
+    virtual = n
+    rows = np.concatenate([ends[:, 0], np.full(len(roots), virtual)])
+    cols = np.concatenate([ends[:, 1], roots])
+    forest = sp.csr_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(n + 1, n + 1))
+    _, pred = csgraph.breadth_first_order(forest, virtual, directed=False, return_predecessors=True)
+    # Image gained on the tree edge into each node (its predecessor to itself).
+    step = np.zeros(n + 1, dtype=np.int64)
+    i, j = ends[:, 0], ends[:, 1]
+    into_j = pred[j] == i
+    into_i = pred[i] == j
+    step[j[into_j]] = seam_step[into_j]
+    step[i[into_i]] = -seam_step[into_i]
+    # Sum the steps up to the root by pointer jumping (log2(depth) vectorised rounds).
+    # Invariant: acc[v] = image gained on the tree path from up[v] down to v; the virtual
+    # node (also the pointer of every node off the crack) is a fixed point with acc = 0.
+    up = np.where(pred >= 0, pred, virtual)
+    acc = step
+    while (up != virtual).any():
+        acc = acc + acc[up]
+        up = up[up]
+    return acc[:n]
+
+
+def edge_blocks(n_nodes: int, edges: np.ndarray) -> np.ndarray:
+    """Biconnected component (block) of every edge of a simple undirected graph.
+
+    Uses a depth-first tree from ``scipy.sparse.csgraph.depth_first_order`` (a true
+    depth-first search: every non-tree edge joins a node to one of its ancestors) and the
+    classic low-point rule: a tree edge ``p -> v`` opens a new block when no edge from the
+    subtree of ``v`` reaches above ``p``. Two edges share a block exactly when some simple
+    cycle passes through both.
+
+    Parameters
+    ----------
+    n_nodes : int
+    edges : ndarray of int, shape (m, 2)
+        No self-loops, no repeated pair.
+
+    Returns
+    -------
+    ndarray of int64, shape (m,)
+        A block label per edge (a node id: the lower end of the block's first tree edge).
+    """
+    edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    m = len(edges)
+    if m == 0:
+        return np.zeros(0, dtype=np.int64)
+    n = n_nodes
+    simple = sp.csr_matrix((np.ones(m, dtype=np.int8), (edges[:, 0], edges[:, 1])), shape=(n, n))
+    _, label = csgraph.connected_components(simple, directed=False)
+    reps = np.unique(label, return_index=True)[1]
+    # A virtual root joined to one node per component: its edges are bridges, so they
+    # change no block of the real graph, and one search covers every component.
+    root = n
+    rows = np.concatenate([edges[:, 0], np.full(len(reps), root)])
+    cols = np.concatenate([edges[:, 1], reps])
+    graph = sp.csr_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(n + 1, n + 1))
+    order, pred = csgraph.depth_first_order(graph, root, directed=False, return_predecessors=True)
+    pre = np.empty(n + 1, dtype=np.int64)
+    pre[order] = np.arange(n + 1)
+    u, w = edges[:, 0], edges[:, 1]
+    tree_uw = pred[w] == u
+    tree_wu = pred[u] == w
+    back = ~(tree_uw | tree_wu)
+    # Lowest preorder reached by one back edge from each node.
+    reach = pre.copy()
+    np.minimum.at(reach, u[back], pre[w[back]])
+    np.minimum.at(reach, w[back], pre[u[back]])
+    low = reach.tolist()
+    parent = pred.tolist()
+    order_l = order.tolist()
+    for v in reversed(order_l[1:]):
+        p = parent[v]
+        if low[v] < low[p]:
+            low[p] = low[v]
+    pre_l = pre.tolist()
+    block = list(range(n + 1))
+    for v in order_l[1:]:
+        p = parent[v]
+        if p != root and low[v] < pre_l[p]:
+            block[v] = block[p]
+    block_arr = np.asarray(block, dtype=np.int64)
+    # Tree edge p -> v belongs to block[v]; a back edge to the block of its lower end.
+    lower = np.where(tree_uw, w, np.where(tree_wu, u, np.where(pre[u] > pre[w], u, w)))
+    return block_arr[lower]
+
+
+def unwrap(lattice: Lattice, broken: object) -> np.ndarray:
+    """Unwrapped coordinates of every lattice node, shape (n_nodes, 2).
+
+    In the periodic case each crack node is moved by a whole number of periods
+    ``(0, H sqrt(3)/2)`` so that the crack, followed from the seed bond along a
+    breadth-first spanning tree, is one connected piece (a crack that winds around the
+    period is cut once, where the tree is not). Nodes off the crack, and every node of a
+    free lattice, keep their lattice positions.
+
+    Parameters
+    ----------
+    lattice : Lattice
+    broken : array_like
+        Boolean mask over bonds, or broken bond ids.
+    """
+    return crack_graph(lattice, broken).coords
+
+
+def crack_points(lattice: Lattice, broken: object, kind: str = "nodes") -> np.ndarray:
+    """The point set of a crack in unwrapped coordinates, for box counting.
+
+    Parameters
+    ----------
+    lattice : Lattice
+    broken : array_like
+        Boolean mask over bonds, or broken bond ids.
+    kind : {"nodes", "midpoints"}
+        ``"nodes"``: every lattice node touched by a broken bond (MODEL.md §5 default);
+        ``"midpoints"``: the midpoint of every broken bond.
+
+    Returns
+    -------
+    ndarray, shape (n_points, 2)
+    """
+    graph = crack_graph(lattice, broken)
+    return graph_points(graph, kind)
+
+
+POINT_KINDS = ("nodes", "midpoints")
+
+
+def graph_points(graph: CrackGraph, kind: str, bonds_mask: np.ndarray | None = None) -> np.ndarray:
+    """Point set of (a selection of) the crack graph's bonds; see :func:`crack_points`."""
+    if kind not in POINT_KINDS:
+        raise ValueError(f"kind={kind!r}: must be one of {list(POINT_KINDS)}")
+    ends = graph.ends if bonds_mask is None else graph.ends[bonds_mask]
+    coords = graph.coords
+    if kind == "nodes":
+        return coords[np.unique(ends)]
+    bonds = graph.bonds if bonds_mask is None else graph.bonds[bonds_mask]
+    return coords[ends[:, 0]] + 0.5 * graph.lattice.unit[bonds]

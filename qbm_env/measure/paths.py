@@ -1,0 +1,271 @@
+"""Chemical path and backbone of a crack (MODEL.md §5).
+
+Both live on the crack graph (vertices: lattice nodes; edges: broken bonds).
+
+- Backbone: the broken bonds that lie on some self-avoiding crossing path. Free boundary:
+  a virtual source joined to the crack nodes of row 0, a virtual sink joined to those of
+  row ``H-1`` and a virtual source-sink edge; a bond is on a self-avoiding crossing path
+  exactly when it shares a biconnected component (block) with that virtual edge.
+  Periodic boundary: a bond is on a self-avoiding winding cycle exactly when its block
+  contains a cycle that winds around the period. (Every cycle of the crack is a simple
+  closed curve on the cylinder, so it winds 0 or +-1 times; if a block holds a winding
+  cycle ``C`` and an edge ``e`` off it, the ear through ``e`` splits ``C`` into two cycles
+  whose windings add to 1, so one of them winds once and contains ``e``.) A block holds a
+  winding cycle when one of its bonds has a nonzero winding increment ``delta`` (the
+  cycles closed by those bonds span its cycle space).
+- Chemical path: free, a shortest path from a row-0 crack node to a row-``H-1`` crack node
+  (breadth-first search from all of row 0 at once); periodic, a shortest cycle that winds
+  once. It lies on the backbone and visits every row, so it is found as the shortest path
+  from ``(v, 0)`` to ``(v, 1)`` in the covering graph (node ``v`` at image ``k``), for every
+  backbone node ``v`` of the row that has the fewest; the cover is cut to a few images and
+  widened until no path leaving it could be shorter than the one found.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.csgraph as csgraph
+
+from qbm_env.lattice import Lattice
+from qbm_env.measure.crack import CrackGraph, crack_graph, edge_blocks, period_shift
+
+
+@dataclass(frozen=True)
+class ChemicalPath:
+    """A shortest crossing path (free) or once-winding cycle (periodic) of broken bonds.
+
+    Attributes
+    ----------
+    length : int
+        Number of bonds (the chemical length).
+    nodes : ndarray of int64, shape (length + 1,)
+        Node sequence; for a cycle the last entry repeats the first (one period up).
+    coords : ndarray, shape (length + 1, 2)
+        Unwrapped coordinates of ``nodes``, going up; for a cycle the last point is the
+        first shifted by the period ``(0, H sqrt(3)/2)``.
+    bonds : ndarray of int64, shape (length,)
+        Bond ids along the path.
+    periodic : bool
+        True for a winding cycle.
+    """
+
+    length: int
+    nodes: np.ndarray
+    coords: np.ndarray
+    bonds: np.ndarray
+    periodic: bool
+
+    @property
+    def points(self) -> np.ndarray:
+        """Coordinates of distinct path nodes (a cycle's closing image left out)."""
+        return self.coords[:-1] if self.periodic else self.coords
+
+
+def backbone(lattice: Lattice, broken: object) -> np.ndarray:
+    """Bond ids of the backbone: broken bonds on some self-avoiding crossing path.
+
+    Parameters
+    ----------
+    lattice : Lattice
+    broken : array_like
+        Boolean mask over bonds, or broken bond ids.
+
+    Returns
+    -------
+    ndarray of int64
+        Increasing bond ids (empty when the crack does not cross the sample).
+    """
+    graph = crack_graph(lattice, broken)
+    return graph.bonds[backbone_mask(graph)]
+
+
+def backbone_mask(graph: CrackGraph) -> np.ndarray:
+    """Boolean mask over ``graph.bonds``: True on the backbone."""
+    lat = graph.lattice
+    m = len(graph.bonds)
+    if m == 0:
+        return np.zeros(0, dtype=bool)
+    n = lat.n_nodes
+    if lat.boundary == "periodic":
+        block = edge_blocks(n, graph.ends)
+        winding = np.unique(block[graph.delta != 0])
+        return np.isin(block, winding)
+    nodes = graph.nodes
+    row = nodes // lat.width
+    bottom, top = nodes[row == 0], nodes[row == lat.height - 1]
+    if len(bottom) == 0 or len(top) == 0:
+        return np.zeros(m, dtype=bool)
+    source, sink = n, n + 1
+    edges = np.concatenate(
+        [
+            graph.ends,
+            np.column_stack([np.full(len(bottom), source), bottom]),
+            np.column_stack([np.full(len(top), sink), top]),
+            [[source, sink]],
+        ]
+    )
+    block = edge_blocks(n + 2, edges)
+    return block[:m] == block[-1]
+
+
+def chemical_path(lattice: Lattice, broken: object) -> ChemicalPath | None:
+    """A shortest crossing path (free) or shortest once-winding cycle (periodic).
+
+    The length is unique, the path is not: ties go to the lowest node ids in the search
+    order, so the result is deterministic.
+
+    Parameters
+    ----------
+    lattice : Lattice
+    broken : array_like
+        Boolean mask over bonds, or broken bond ids.
+
+    Returns
+    -------
+    ChemicalPath or None
+        None when the crack does not cross the sample.
+    """
+    graph = crack_graph(lattice, broken)
+    return path_of(graph)
+
+
+def path_of(graph: CrackGraph, on_backbone: np.ndarray | None = None) -> ChemicalPath | None:
+    """:func:`chemical_path` on a built crack graph (``on_backbone`` may be passed in)."""
+    if len(graph.bonds) == 0:
+        return None
+    if graph.lattice.boundary == "free":
+        return _free_path(graph)
+    mask = backbone_mask(graph) if on_backbone is None else on_backbone
+    if not mask.any():
+        return None
+    return _winding_cycle(graph, mask)
+
+
+def _free_path(graph: CrackGraph) -> ChemicalPath | None:
+    lat = graph.lattice
+    nodes = graph.nodes
+    row = nodes // lat.width
+    bottom, top = nodes[row == 0], nodes[row == lat.height - 1]
+    if len(bottom) == 0 or len(top) == 0:
+        return None
+    adj = graph.adjacency()
+    dist, pred, _ = csgraph.dijkstra(
+        adj,
+        directed=False,
+        indices=bottom,
+        unweighted=True,
+        min_only=True,
+        return_predecessors=True,
+    )
+    if not np.isfinite(dist[top]).any():
+        return None
+    end = int(top[np.argmin(dist[top])])
+    seq = [end]
+    while pred[seq[-1]] >= 0:
+        seq.append(int(pred[seq[-1]]))
+    seq_arr = np.array(seq[::-1], dtype=np.int64)
+    return ChemicalPath(
+        length=len(seq_arr) - 1,
+        nodes=seq_arr,
+        coords=graph.coords[seq_arr],
+        bonds=_bonds_between(adj, seq_arr[:-1], seq_arr[1:]),
+        periodic=False,
+    )
+
+
+def _winding_cycle(graph: CrackGraph, mask: np.ndarray) -> ChemicalPath:
+    lat = graph.lattice
+    H = lat.height
+    ends = graph.ends[mask]
+    delta = graph.delta[mask]
+    # Compact numbering of the backbone nodes.
+    nodes, local = np.unique(ends, return_inverse=True)
+    local = local.reshape(-1, 2)
+    nb = len(nodes)
+    urow = nodes // lat.width + graph.level[nodes] * H  # unwrapped row
+    span = int(urow.max() - urow.min())
+    rows_mod = nodes // lat.width
+    counts = np.bincount(rows_mod, minlength=H)
+    counts[counts == 0] = np.iinfo(np.int64).max
+    sources = np.flatnonzero(rows_mod == int(np.argmin(counts)))
+    K = max(1, math.ceil(span / H))
+    while True:
+        best = _cycle_in_cover(local, delta, nb, sources, K)
+        length = best[0]
+        # A path leaving images -K .. K+1 climbs from its start height past
+        # min(urow) + (K+2) H, or sinks below max(urow) - (K+1) H, and must come back to
+        # its start height + H: it is at least (2K+3) H - 2 span bonds long.
+        if length <= (2 * K + 3) * H - 2 * span:
+            break
+        K *= 2
+    _, seq = best
+    node_seq = nodes[seq % nb]
+    image = seq // nb - K
+    coords = graph.coords[node_seq] + image[:, None] * period_shift(lat)
+    adj = graph.adjacency(mask)
+    return ChemicalPath(
+        length=len(node_seq) - 1,
+        nodes=node_seq,
+        coords=coords,
+        bonds=_bonds_between(adj, node_seq[:-1], node_seq[1:]),
+        periodic=True,
+    )
+
+
+def _cycle_in_cover(
+    local: np.ndarray, delta: np.ndarray, nb: int, sources: np.ndarray, K: int
+) -> tuple[int, np.ndarray]:
+    """Shortest path from ``(v, 0)`` to ``(v, 1)`` over ``v`` in ``sources``, images ``-K..K+1``.
+
+    Returns the length and the cover-node sequence (cover node ``(v, k)`` is
+    ``(k + K) * nb + v``). Raises if no source reaches its image (cannot happen on a
+    backbone with a winding block).
+    """
+    n_img = 2 * K + 2
+    rows, cols = [], []
+    for k in range(n_img):
+        k2 = k + delta
+        ok = (k2 >= 0) & (k2 < n_img)
+        rows.append(k * nb + local[ok, 0])
+        cols.append(k2[ok] * nb + local[ok, 1])
+    r = np.concatenate(rows)
+    c = np.concatenate(cols)
+    cover = sp.csr_matrix((np.ones(len(r), dtype=np.int8), (r, c)), shape=(n_img * nb, n_img * nb))
+    best_len = np.inf
+    best_seq: np.ndarray | None = None
+    chunk = max(1, 2_000_000 // (n_img * nb))
+    for start in range(0, len(sources), chunk):
+        src = sources[start : start + chunk]
+        origin = K * nb + src
+        target = (K + 1) * nb + src
+        limit = best_len if np.isfinite(best_len) else np.inf
+        dist, pred = csgraph.dijkstra(
+            cover,
+            directed=False,
+            indices=origin,
+            unweighted=True,
+            return_predecessors=True,
+            limit=limit,
+        )
+        d = dist[np.arange(len(src)), target]
+        i = int(np.argmin(d))
+        if d[i] < best_len:
+            best_len = float(d[i])
+            seq = [int(target[i])]
+            while seq[-1] != origin[i]:
+                seq.append(int(pred[i, seq[-1]]))
+            best_seq = np.array(seq[::-1], dtype=np.int64)
+    if best_seq is None:
+        raise RuntimeError("no winding cycle on a backbone that should hold one")
+    return int(best_len), best_seq
+
+
+def _bonds_between(adj: sp.csr_matrix, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Bond ids joining consecutive nodes (the adjacency stores bond id + 1)."""
+    if len(a) == 0:
+        return np.zeros(0, dtype=np.int64)
+    return np.asarray(adj[a, b]).ravel().astype(np.int64) - 1
