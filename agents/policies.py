@@ -135,7 +135,9 @@ class SB3Policy(Policy):
         meta_path = path.with_name("env_options.json")
         meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
         self.algo = meta.get("algo", "maskable_ppo")
-        self.env_options = dict(meta.get("env_options", {}))
+        # Only what shapes the observation and actions; reward and metrics are the caller's.
+        trained = meta.get("env_options", {})
+        self.env_options = {k: trained[k] for k in ("observation", "capacity", "k") if k in trained}
         self._label = label or meta.get("label", self.algo)
         if self.algo == "maskable_ppo":
             from sb3_contrib import MaskablePPO

@@ -25,9 +25,9 @@ floor and flagged; it is never a valid action.
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 from gymnasium import spaces
@@ -44,8 +44,7 @@ class CapacityError(ValueError):
     """The interface has more bonds than the observation's fixed capacity."""
 
 
-@dataclass(frozen=True)
-class InterfaceView:
+class InterfaceView(NamedTuple):
     """The growth interface of one state, read once and shared by observation, mask and reward.
 
     Attributes
@@ -62,8 +61,11 @@ class InterfaceView:
         ``log(max(V, floor) / V_ref)``; 0 when ``eta = 0`` (no elastic solve is made).
     log_y_rel : ndarray
         ``log_threshold - (eta/2) log_energy``: ``log(y / y_ref)``, finite for every bond.
+    extremal : int
+        Index (into ``bonds``) of the extremal bond: smallest ``log y``, ties to the lowest
+        bond id; -1 if no bond is loaded.
     log_y_min : float
-        Smallest finite ``log y`` (NaN if none).
+        Its ``log y`` (NaN if none).
     """
 
     bonds: np.ndarray
@@ -72,15 +74,15 @@ class InterfaceView:
     log_threshold: np.ndarray
     log_energy: np.ndarray
     log_y_rel: np.ndarray
+    extremal: int
     log_y_min: float
 
     @property
     def log_y_gap(self) -> np.ndarray:
         """``log y - log y_min`` (>= 0), finite (zero-energy bonds use the clamped energy)."""
-        if not np.isfinite(self.log_y_min):
+        if self.extremal < 0:
             return np.zeros(len(self.bonds))
-        ref = float(self.log_y_rel[self.loaded].min())
-        return self.log_y_rel - ref
+        return np.maximum(self.log_y_rel - self.log_y_rel[self.extremal], 0.0)
 
 
 def reference_energy(config: QBMConfig) -> float:
@@ -89,57 +91,72 @@ def reference_energy(config: QBMConfig) -> float:
     return c.alpha * (c.strain / (c.width - 1)) ** 2
 
 
-def read_view(sim: Simulation) -> InterfaceView:
-    """The :class:`InterfaceView` of the current state of ``sim``.
+class ViewReader:
+    """Reads the :class:`InterfaceView` of a simulation's current state (one per config).
 
     ``log V`` is recovered from the dynamics' own ``log y`` (``log V = (2/eta)(log x - log y)``)
     so that no second elastic evaluation is made. After a disconnection no bond carries load
     (every piece touches at most one grip), so no solve is made then either.
     """
-    c = sim.config
-    bonds = sim.interface
-    log_x = sim.log_x[bonds]
-    if c.eta == 0:
-        log_y = log_x.copy()
-    elif sim.stop_reason == "disconnected":
-        log_y = np.full(len(bonds), np.inf)
-    else:
-        log_y = np.asarray(sim.log_y(), dtype=float)
-    loaded = np.isfinite(log_y)
-    log_threshold = log_x - np.log(c.x_sup)
-    if c.eta == 0:
-        log_energy = np.zeros(len(bonds))
-    else:
-        floor = np.log(c.zero_energy)
-        log_v = np.full(len(bonds), floor)
-        log_v[loaded] = np.maximum((2.0 / c.eta) * (log_x[loaded] - log_y[loaded]), floor)
-        log_energy = log_v - np.log(reference_energy(c))
-    log_y_rel = log_threshold - 0.5 * c.eta * log_energy
-    log_y_min = float(log_y[loaded].min()) if loaded.any() else float("nan")
-    return InterfaceView(
-        bonds=bonds,
-        log_y=log_y,
-        loaded=loaded,
-        log_threshold=log_threshold,
-        log_energy=log_energy,
-        log_y_rel=log_y_rel,
-        log_y_min=log_y_min,
-    )
+
+    def __init__(self, config: QBMConfig) -> None:
+        self.eta = config.eta
+        self.log_x_sup = math.log(config.x_sup)
+        log_v_ref = math.log(reference_energy(config))
+        self.log_v_ref = log_v_ref
+        self.log_v_floor = math.log(config.zero_energy) - log_v_ref
+
+    def __call__(self, sim: Simulation) -> InterfaceView:
+        bonds = sim.interface
+        log_x = sim.log_x[bonds]
+        log_threshold = log_x - self.log_x_sup
+        eta = self.eta
+        if eta == 0:
+            log_y = log_x
+            log_energy = np.zeros(len(bonds))
+            log_y_rel = log_threshold
+        else:
+            if sim.stop_reason == "disconnected":
+                log_y = np.full(len(bonds), np.inf)
+            else:
+                log_y = sim.log_y()
+            # log x - (+inf) = -inf for a zero-energy bond, which the floor then replaces.
+            log_energy = log_x - log_y
+            log_energy *= 2.0 / eta
+            log_energy -= self.log_v_ref
+            np.maximum(log_energy, self.log_v_floor, out=log_energy)
+            log_y_rel = log_threshold - (0.5 * eta) * log_energy
+        loaded = np.isfinite(log_y)
+        extremal = int(log_y.argmin()) if len(bonds) else -1
+        log_y_min = float(log_y[extremal]) if extremal >= 0 else math.nan
+        if not math.isfinite(log_y_min):
+            extremal, log_y_min = -1, math.nan
+        return InterfaceView(
+            bonds, log_y, loaded, log_threshold, log_energy, log_y_rel, extremal, log_y_min
+        )
 
 
-def _clip_log(values: np.ndarray) -> np.ndarray:
-    return np.clip(values, -LOG_BOUND, LOG_BOUND)
+def read_view(sim: Simulation) -> InterfaceView:
+    """The :class:`InterfaceView` of the current state of ``sim`` (see :class:`ViewReader`)."""
+    return ViewReader(sim.config)(sim)
 
 
-def _bond_geometry(lattice: Lattice) -> tuple[np.ndarray, np.ndarray]:
-    """Per bond: midpoint in ``[0, 1)^2`` (x over W, y over the period) and unit vector."""
+def _bond_features(lattice: Lattice) -> np.ndarray:
+    """Per bond, float32 rows ``x, y, orientation_x, orientation_y``: shape (4, n_bonds).
+
+    ``x, y`` is the midpoint in ``[0, 1)`` (over ``W`` and over the period
+    ``H sqrt(3)/2``), the orientation is the unit vector ``r_hat``.
+    """
     mid = lattice.bond_midpoint
     pos = np.column_stack([mid[:, 0] / lattice.width, mid[:, 1] / (lattice.height * SQRT3_2)])
-    return np.clip(pos, 0.0, 1.0), lattice.unit
+    return np.vstack([np.clip(pos, 0.0, 1.0).T, lattice.unit.T]).astype(np.float32)
 
 
 class ObservationKind(ABC):
     """One way of showing the state to the agent, and of numbering the actions.
+
+    Per state the env calls :meth:`index` once (kind-specific bookkeeping, e.g. the order
+    of the candidates) and passes its result to the other methods.
 
     Parameters
     ----------
@@ -152,7 +169,7 @@ class ObservationKind(ABC):
     def __init__(self, config: QBMConfig) -> None:
         self.config = config
         self.lattice = build_lattice(config.width, config.height, config.boundary)
-        self.pos, self.unit = _bond_geometry(self.lattice)
+        self.geometry = _bond_features(self.lattice)
 
     @property
     @abstractmethod
@@ -164,17 +181,31 @@ class ObservationKind(ABC):
     def n_actions(self) -> int:
         """Size of the ``Discrete`` action space."""
 
-    @abstractmethod
-    def positions(self, view: InterfaceView) -> np.ndarray:
-        """Per action slot, the index into ``view.bonds`` it stands for (-1: empty slot)."""
+    def index(self, view: InterfaceView) -> Any:
+        """Bookkeeping of one state shared by the methods below (default: none)."""
+        return None
 
     @abstractmethod
-    def observe(self, sim: Simulation, view: InterfaceView, slots: np.ndarray) -> Any:
-        """The observation of the state (``slots`` is :meth:`positions` of ``view``)."""
+    def mask(self, view: InterfaceView, index: Any) -> np.ndarray:
+        """Valid actions (bool, ``n_actions``): slots holding a loaded interface bond."""
+
+    @abstractmethod
+    def position(self, action: int, view: InterfaceView, index: Any) -> int:
+        """Index into ``view.bonds`` of the bond ``action`` names (-1: an empty slot)."""
+
+    @abstractmethod
+    def action(self, positions: np.ndarray, view: InterfaceView, index: Any) -> np.ndarray:
+        """Actions naming the bonds at ``positions`` of ``view.bonds`` (-1: no such action)."""
+
+    @abstractmethod
+    def observe(self, sim: Simulation, view: InterfaceView, index: Any) -> Any:
+        """The observation of the state."""
 
 
 class InterfaceObservation(ObservationKind):
     """The interface bonds, increasing bond id, padded to ``capacity`` (a Dict of vectors).
+
+    Slot ``i`` holds the ``i``-th interface bond (position ``i`` of the view).
 
     Parameters
     ----------
@@ -185,6 +216,7 @@ class InterfaceObservation(ObservationKind):
     """
 
     name = "interface"
+    #: Float keys, in the row order of the internal buffer.
     FLOAT_KEYS = (
         "log_energy",
         "log_threshold",
@@ -195,34 +227,28 @@ class InterfaceObservation(ObservationKind):
         "orientation_x",
         "orientation_y",
     )
+    #: Bounds of the float keys (the observation is clipped to them).
+    LOW = (-LOG_BOUND, -LOG_BOUND, -LOG_BOUND, 0.0, 0.0, 0.0, -1.0, 0.0)
+    HIGH = (LOG_BOUND, 0.0, LOG_BOUND, LOG_BOUND, 1.0, 1.0, 1.0, 1.0)
 
     def __init__(self, config: QBMConfig, capacity: int | None = None) -> None:
         super().__init__(config)
-        bound = int(self.lattice.breakable.sum())
         if capacity is None:
-            capacity = bound
+            capacity = int(self.lattice.breakable.sum())
         if isinstance(capacity, bool) or not isinstance(capacity, int | np.integer) or capacity < 1:
             raise CapacityError(f"capacity={capacity!r}: expected a positive integer or None")
         self.capacity = int(capacity)
-        n_b = self.lattice.n_bonds
-        log_box = spaces.Box(-LOG_BOUND, LOG_BOUND, (self.capacity,), np.float32)
-        unit_box = spaces.Box(0.0, 1.0, (self.capacity,), np.float32)
-        signed_box = spaces.Box(-1.0, 1.0, (self.capacity,), np.float32)
-        self._space = spaces.Dict(
-            {
-                "log_energy": log_box,
-                "zero_energy": spaces.MultiBinary(self.capacity),
-                "log_threshold": spaces.Box(-LOG_BOUND, 0.0, (self.capacity,), np.float32),
-                "log_y": log_box,
-                "log_y_gap": spaces.Box(0.0, LOG_BOUND, (self.capacity,), np.float32),
-                "x": unit_box,
-                "y": unit_box,
-                "orientation_x": signed_box,
-                "orientation_y": unit_box,
-                "mask": spaces.MultiBinary(self.capacity),
-                "bond_id": spaces.Box(-1, n_b - 1, (self.capacity,), np.int64),
-            }
-        )
+        cap = self.capacity
+        items: dict[str, spaces.Space[Any]] = {
+            key: spaces.Box(lo, hi, (cap,), np.float32)
+            for key, lo, hi in zip(self.FLOAT_KEYS, self.LOW, self.HIGH, strict=True)
+        }
+        items["zero_energy"] = spaces.MultiBinary(cap)
+        items["mask"] = spaces.MultiBinary(cap)
+        items["bond_id"] = spaces.Box(-1, self.lattice.n_bonds - 1, (cap,), np.int64)
+        self._space = spaces.Dict(items)
+        self._low = np.array(self.LOW, dtype=np.float32)[:, None]
+        self._high = np.array(self.HIGH, dtype=np.float32)[:, None]
 
     @property
     def space(self) -> spaces.Dict:
@@ -232,49 +258,56 @@ class InterfaceObservation(ObservationKind):
     def n_actions(self) -> int:
         return self.capacity
 
-    def positions(self, view: InterfaceView) -> np.ndarray:
-        n = len(view.bonds)
-        if n > self.capacity:
+    def index(self, view: InterfaceView) -> None:
+        if len(view.bonds) > self.capacity:
             raise CapacityError(
-                f"the interface has {n} bonds but capacity={self.capacity}; "
+                f"the interface has {len(view.bonds)} bonds but capacity={self.capacity}; "
                 "raise capacity (None takes the number of breakable bonds, always enough)"
             )
-        out = np.full(self.capacity, -1, dtype=np.int64)
-        out[:n] = np.arange(n)
+
+    def mask(self, view: InterfaceView, index: Any) -> np.ndarray:
+        out = np.zeros(self.capacity, dtype=bool)
+        out[: len(view.bonds)] = view.loaded
         return out
 
-    def observe(self, sim: Simulation, view: InterfaceView, slots: np.ndarray) -> dict[str, Any]:
+    def position(self, action: int, view: InterfaceView, index: Any) -> int:
+        return action if action < len(view.bonds) else -1
+
+    def action(self, positions: np.ndarray, view: InterfaceView, index: Any) -> np.ndarray:
+        return np.asarray(positions, dtype=np.int64)
+
+    def observe(self, sim: Simulation, view: InterfaceView, index: Any) -> dict[str, Any]:
         n = len(view.bonds)
-        cap = self.capacity
         b = view.bonds
-
-        def pad(values: np.ndarray, dtype: Any = np.float32) -> np.ndarray:
-            out = np.zeros(cap, dtype=dtype)
-            out[:n] = values
-            return out
-
-        bond_id = np.full(cap, -1, dtype=np.int64)
+        floats = np.zeros((len(self.FLOAT_KEYS), self.capacity), dtype=np.float32)
+        block = floats[:, :n]
+        block[0] = view.log_energy
+        block[1] = view.log_threshold
+        block[2] = view.log_y_rel
+        block[3] = view.log_y_gap
+        block[4:] = self.geometry[:, b]
+        # Only the logs can leave their bounds (the rest is in range by construction).
+        if n and np.abs(block[:4]).max() > LOG_BOUND:
+            np.clip(block, self._low, self._high, out=block)
+        flags = np.zeros((2, self.capacity), dtype=np.int8)
+        flags[1, :n] = view.loaded
+        if sim.config.eta > 0:
+            flags[0, :n] = ~view.loaded
+        bond_id = np.full(self.capacity, -1, dtype=np.int64)
         bond_id[:n] = b
-        return {
-            "log_energy": pad(_clip_log(view.log_energy)),
-            "zero_energy": pad(~view.loaded if sim.config.eta > 0 else 0, np.int8),
-            "log_threshold": pad(np.clip(view.log_threshold, -LOG_BOUND, 0.0)),
-            "log_y": pad(_clip_log(view.log_y_rel)),
-            "log_y_gap": pad(np.clip(view.log_y_gap, 0.0, LOG_BOUND)),
-            "x": pad(self.pos[b, 0]),
-            "y": pad(self.pos[b, 1]),
-            "orientation_x": pad(self.unit[b, 0]),
-            "orientation_y": pad(self.unit[b, 1]),
-            "mask": pad(view.loaded, np.int8),
-            "bond_id": bond_id,
-        }
+        obs: dict[str, Any] = dict(zip(self.FLOAT_KEYS, floats, strict=True))
+        obs["zero_energy"] = flags[0]
+        obs["mask"] = flags[1]
+        obs["bond_id"] = bond_id
+        return obs
 
 
 class CandidatesObservation(ObservationKind):
     """The ``k`` loaded interface bonds with the smallest ``y`` (best first): a flat vector.
 
     Layout: ``k`` rows of :attr:`FEATURES`, flattened row by row, then :attr:`GLOBALS`.
-    Its size does not depend on the lattice, so one small MLP serves every size.
+    Its size does not depend on the lattice, so one small MLP serves every size. Action
+    ``i`` breaks the ``i``-th candidate; action 0 is the extremal bond.
     """
 
     name = "candidates"
@@ -307,43 +340,52 @@ class CandidatesObservation(ObservationKind):
     def n_actions(self) -> int:
         return self.k
 
-    def positions(self, view: InterfaceView) -> np.ndarray:
+    def index(self, view: InterfaceView) -> np.ndarray:
+        """Positions of the candidates, best first."""
         loaded = np.flatnonzero(view.loaded)
         # A stable sort keeps equal y in increasing bond id: the extremal tie rule.
-        best = loaded[np.argsort(view.log_y[loaded], kind="stable")[: self.k]]
-        out = np.full(self.k, -1, dtype=np.int64)
-        out[: len(best)] = best
+        return loaded[np.argsort(view.log_y[loaded], kind="stable")[: self.k]]
+
+    def mask(self, view: InterfaceView, index: np.ndarray) -> np.ndarray:
+        out = np.zeros(self.k, dtype=bool)
+        out[: len(index)] = True
         return out
 
-    def observe(self, sim: Simulation, view: InterfaceView, slots: np.ndarray) -> np.ndarray:
+    def position(self, action: int, view: InterfaceView, index: np.ndarray) -> int:
+        return int(index[action]) if action < len(index) else -1
+
+    def action(self, positions: np.ndarray, view: InterfaceView, index: np.ndarray) -> np.ndarray:
+        slot = np.full(len(view.bonds), -1, dtype=np.int64)
+        slot[index] = np.arange(len(index))
+        return slot[np.asarray(positions, dtype=np.int64)]
+
+    def observe(self, sim: Simulation, view: InterfaceView, index: np.ndarray) -> np.ndarray:
         rows = np.zeros((self.k, len(self.FEATURES)), dtype=np.float32)
-        have = slots >= 0
-        p = slots[have]
-        b = view.bonds[p]
-        rows[have, 0] = 1.0
-        rows[have, 1] = np.clip(view.log_y_gap[p], 0.0, LOG_BOUND)
-        rows[have, 2] = _clip_log(view.log_y_rel[p])
-        rows[have, 3] = _clip_log(view.log_energy[p])
-        rows[have, 4] = np.clip(view.log_threshold[p], -LOG_BOUND, 0.0)
-        rows[have, 5:7] = self.pos[b]
-        rows[have, 7:9] = self.unit[b]
+        m = len(index)
+        p = index
+        rows[:m, 0] = 1.0
+        rows[:m, 1] = view.log_y_gap[p]
+        rows[:m, 2] = view.log_y_rel[p]
+        rows[:m, 3] = view.log_energy[p]
+        rows[:m, 4] = np.minimum(view.log_threshold[p], 0.0)
+        rows[:m, 5:] = self.geometry[:, view.bonds[p]].T
         n_b = self.lattice.n_bonds
         glob = np.array(
             [sim.n_broken / n_b, len(view.bonds) / n_b, view.loaded.sum() / n_b],
             dtype=np.float32,
         )
-        return np.concatenate([rows.ravel(), glob])
+        return np.clip(np.concatenate([rows.ravel(), glob]), -LOG_BOUND, LOG_BOUND)
 
 
 class ImageObservation(ObservationKind):
     """A ``(12, H, W)`` uint8 picture of the lattice for convolutional policies.
 
-    The bond of orientation ``k`` (0: horizontal, 1: first upward, 2: second upward bond of
+    The bond of orientation ``o`` (0: horizontal, 1: first upward, 2: second upward bond of
     its node, the lattice's ``bond_slot`` order) is drawn at its node's pixel ``(r, c)`` in
-    channels ``4k .. 4k+3``: broken (255/0), interface (255 loaded, 128 zero-energy, 0 not on
+    channels ``4o .. 4o+3``: broken (255/0), interface (255 loaded, 128 zero-energy, 0 not on
     the interface), field (``1 + 254 * (log10(V/V_ref) + 4) / 6`` clipped to ``[1, 255]`` for
     a loaded intact bond, 0 otherwise or when ``eta = 0``), threshold (``255 * z``, the
-    quantile of the bond's threshold). Actions are bond ids (``Discrete(n_bonds)``).
+    quantile of the bond's threshold). Action ``b`` breaks bond ``b`` (``Discrete(n_bonds)``).
     """
 
     name = "image"
@@ -357,7 +399,7 @@ class ImageObservation(ObservationKind):
         self._space = spaces.Box(0, 255, (3 * len(self.CHANNELS), H, W), np.uint8)
         node, kind = np.nonzero(lat.bond_slot >= 0)
         bond = lat.bond_slot[node, kind]
-        # Flat pixel offset of each bond in one channel group: kind * 4 * H * W + node.
+        # Flat pixel offset of each bond in channel 0 of its orientation group.
         self._pixel = np.empty(lat.n_bonds, dtype=np.int64)
         self._pixel[bond] = kind * len(self.CHANNELS) * H * W + node
 
@@ -369,12 +411,19 @@ class ImageObservation(ObservationKind):
     def n_actions(self) -> int:
         return self.lattice.n_bonds
 
-    def positions(self, view: InterfaceView) -> np.ndarray:
-        out = np.full(self.lattice.n_bonds, -1, dtype=np.int64)
-        out[view.bonds] = np.arange(len(view.bonds))
+    def mask(self, view: InterfaceView, index: Any) -> np.ndarray:
+        out = np.zeros(self.lattice.n_bonds, dtype=bool)
+        out[view.bonds] = view.loaded
         return out
 
-    def observe(self, sim: Simulation, view: InterfaceView, slots: np.ndarray) -> np.ndarray:
+    def position(self, action: int, view: InterfaceView, index: Any) -> int:
+        pos = int(np.searchsorted(view.bonds, action))
+        return pos if pos < len(view.bonds) and view.bonds[pos] == action else -1
+
+    def action(self, positions: np.ndarray, view: InterfaceView, index: Any) -> np.ndarray:
+        return view.bonds[np.asarray(positions, dtype=np.int64)]
+
+    def observe(self, sim: Simulation, view: InterfaceView, index: Any) -> np.ndarray:
         lat = self.lattice
         plane = lat.height * lat.width
         img = np.zeros(self._space.shape, dtype=np.uint8)

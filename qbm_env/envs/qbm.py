@@ -18,7 +18,7 @@ from gymnasium import spaces
 
 from qbm_env.config import QBMConfig
 from qbm_env.dynamics import Simulation
-from qbm_env.envs.observations import InterfaceView, make_observation, read_view
+from qbm_env.envs.observations import InterfaceView, ViewReader, make_observation
 from qbm_env.envs.render import HumanWindow, draw_frame
 from qbm_env.envs.rewards import Transition, evaluate, reward_weights
 
@@ -232,6 +232,7 @@ class QBMEnv(gym.Env[Any, np.int64]):
         if isinstance(metrics, str):
             raise ValueError(f"metrics={metrics!r}: expected a sequence of metric names or None")
         self.observation_kind = make_observation(observation, self.config, capacity, k)
+        self._read_view = ViewReader(self.config)
         self.observation_space = self.observation_kind.space
         self.action_space = spaces.Discrete(self.observation_kind.n_actions)
         self.reward_weights = reward_weights(reward)
@@ -274,18 +275,16 @@ class QBMEnv(gym.Env[Any, np.int64]):
         sim = self._running()
         view = self._view
         a = int(np.asarray(action).item())
-        valid = 0 <= a < len(self._valid) and bool(self._valid[a])
-        if valid:
-            pos = int(self._slots[a])
-        elif self.invalid_action == "error":
-            raise InvalidActionError(
-                f"action {a} names no valid interface bond; valid actions: "
-                f"{np.flatnonzero(self._valid).tolist()[:20]} (see action_masks())"
-            )
-        elif self.invalid_action == "noop":
-            pos = -1
-        else:
-            pos = self._extremal_position()
+        kind = self.observation_kind
+        pos = kind.position(a, view, self._index) if 0 <= a < kind.n_actions else -1
+        valid = pos >= 0 and bool(view.loaded[pos])
+        if not valid:
+            if self.invalid_action == "error":
+                raise InvalidActionError(
+                    f"action {a} names no loaded interface bond; valid actions: "
+                    f"{np.flatnonzero(self.action_masks()).tolist()[:20]} (see action_masks())"
+                )
+            pos = -1 if self.invalid_action == "noop" else view.extremal
         bond = -1
         log_y_chosen = view.log_y_min
         energy_after = self._energy
@@ -348,23 +347,34 @@ class QBMEnv(gym.Env[Any, np.int64]):
 
     # ----------------------------------------------------------------- agent helpers
     def action_masks(self) -> np.ndarray:
-        """Boolean mask of the valid actions (sb3-contrib ``MaskablePPO`` convention)."""
-        self._started()
-        return self._valid.copy()
+        """Boolean mask of the valid actions (sb3-contrib ``MaskablePPO`` convention).
+
+        All False once the episode has ended.
+        """
+        sim = self._started()
+        if sim.done:
+            return np.zeros(self.observation_kind.n_actions, dtype=bool)
+        return self.observation_kind.mask(self._view, self._index)
 
     def extremal_action(self) -> int:
         """The action that breaks the extremal bond (smallest ``y``, ties: lowest bond id)."""
         self._running()
-        pos = self._extremal_position()
-        slots = np.flatnonzero(self._slots == pos)
-        return int(slots[0])
+        view = self._view
+        return int(self.observation_kind.action(np.array([view.extremal]), view, self._index)[0])
 
     def action_candidates(self) -> ActionCandidates:
-        """The valid actions of the current state, with the bonds' ``y``, energy and threshold."""
-        self._started()
-        actions = np.flatnonzero(self._valid)
-        pos = self._slots[actions]
+        """The valid actions of the current state, with the bonds' ``y``, energy and threshold.
+
+        Sorted by action index.
+        """
+        self._running()
         v = self._view
+        pos = np.flatnonzero(v.loaded)
+        actions = self.observation_kind.action(pos, v, self._index)
+        keep = actions >= 0
+        pos, actions = pos[keep], actions[keep]
+        order = np.argsort(actions, kind="stable")
+        pos, actions = pos[order], actions[order]
         return ActionCandidates(
             actions=actions,
             bonds=v.bonds[pos],
@@ -375,11 +385,12 @@ class QBMEnv(gym.Env[Any, np.int64]):
 
     def action_of_bond(self, bond: int) -> int:
         """The action that breaks ``bond`` (-1 if no valid action does)."""
-        self._started()
-        hit = np.flatnonzero(self._valid & (self._slots >= 0))
-        bonds = self._view.bonds[self._slots[hit]]
-        match = hit[bonds == bond]
-        return int(match[0]) if len(match) else -1
+        sim = self._started()
+        v = self._view
+        pos = int(np.searchsorted(v.bonds, bond))
+        if sim.done or pos >= len(v.bonds) or v.bonds[pos] != bond or not v.loaded[pos]:
+            return -1
+        return int(self.observation_kind.action(np.array([pos]), v, self._index)[0])
 
     def crack_metrics(self) -> dict[str, Any]:
         """Metrics of the crack so far: :data:`BASIC_METRICS` and those of ``metrics``.
@@ -433,17 +444,8 @@ class QBMEnv(gym.Env[Any, np.int64]):
 
     def _refresh(self) -> None:
         assert self.sim is not None
-        self._view: InterfaceView = read_view(self.sim)
-        self._slots = self.observation_kind.positions(self._view)
-        valid = np.zeros(len(self._slots), dtype=bool)
-        if not self.sim.done:
-            have = self._slots >= 0
-            valid[have] = self._view.loaded[self._slots[have]]
-        self._valid = valid
-
-    def _extremal_position(self) -> int:
-        # argmin keeps the first of equal values: the lowest bond id (view bonds increase).
-        return int(np.argmin(self._view.log_y))
+        self._view: InterfaceView = self._read_view(self.sim)
+        self._index = self.observation_kind.index(self._view)
 
     def _energy_now(self) -> float:
         sim = self.sim
@@ -455,7 +457,7 @@ class QBMEnv(gym.Env[Any, np.int64]):
 
     def _observe(self) -> Any:
         assert self.sim is not None
-        return self.observation_kind.observe(self.sim, self._view, self._slots)
+        return self.observation_kind.observe(self.sim, self._view, self._index)
 
     def _info(
         self, bond: int, valid: bool, components: dict[str, float] | None, end: bool

@@ -1,0 +1,142 @@
+"""Benchmark: env steps per second with the extremal policy, next to the bare core's.
+
+``python -m agents.bench_env --sizes 32 64 --steps 200`` runs, per lattice size, the same
+realization (seed 0) for the same number of breaks twice: with the bare core
+(``Simulation.step()``), and through ``QBMEnv.step(env.extremal_action())`` (observation,
+mask, reward components, info, all of it). Inside the env run the time spent in the core's
+``break_bond`` is measured too; the rest is the env's own overhead. Each figure is the best of
+``--repeats`` runs. Construction and reset are not timed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Sequence
+from typing import Any
+
+from qbm_env.config import QBMConfig
+from qbm_env.dynamics import Simulation
+from qbm_env.envs.qbm import QBMEnv
+
+
+def time_core(config: QBMConfig, seed: int, steps: int) -> tuple[float, int]:
+    """Seconds for ``steps`` extremal breaks of the bare core (fewer if it stops first)."""
+    sim = Simulation(config, seed=seed)
+    n = 0
+    t0 = time.perf_counter()
+    while n < steps and not sim.done:
+        sim.step()
+        n += 1
+    return time.perf_counter() - t0, n
+
+
+def time_env(
+    config: QBMConfig, seed: int, steps: int, env_options: dict[str, Any]
+) -> tuple[float, float, int]:
+    """Seconds for ``steps`` env steps with the extremal policy, and of those in the core."""
+    env = QBMEnv.from_config(config, **env_options)
+    env.reset(seed=seed)
+    assert env.sim is not None
+    inner = env.sim.break_bond
+    core = 0.0
+
+    def timed_break(bond: int | None) -> int:
+        nonlocal core
+        t = time.perf_counter()
+        out = inner(bond)
+        core += time.perf_counter() - t
+        return out
+
+    env.sim.break_bond = timed_break  # type: ignore[method-assign]
+    n = 0
+    t0 = time.perf_counter()
+    while n < steps:
+        _, _, terminated, truncated, _ = env.step(env.extremal_action())
+        n += 1
+        if terminated or truncated:
+            break
+    return time.perf_counter() - t0, core, n
+
+
+def bench(
+    sizes: Sequence[int],
+    steps: int = 200,
+    seed: int = 0,
+    repeats: int = 3,
+    solver: str = "auto",
+    env_options: dict[str, Any] | None = None,
+) -> list[dict[str, Any]]:
+    """One row per size: core and env steps per second, env overhead per step."""
+    rows = []
+    for size in sizes:
+        config = QBMConfig(width=size, height=size, solver=solver)
+        core_t, env_t, inner_t = [], [], []
+        n = steps
+        for _ in range(repeats):
+            t, n = time_core(config, seed, steps)
+            core_t.append(t / n)
+            t, inner, m = time_env(config, seed, n, dict(env_options or {}))
+            if m != n:
+                raise RuntimeError(f"env ran {m} steps, core {n}: the runs differ")
+            env_t.append(t / n)
+            inner_t.append((t - inner) / n)
+        core, env, overhead = min(core_t), min(env_t), min(inner_t)
+        rows.append(
+            {
+                "size": f"{size}x{size}",
+                "solver": solver,
+                "steps": n,
+                "core_steps_per_s": 1.0 / core,
+                "env_steps_per_s": 1.0 / env,
+                "core_ms": 1e3 * core,
+                "env_ms": 1e3 * env,
+                "overhead_ms": 1e3 * overhead,
+                "overhead_ratio": overhead / core,
+            }
+        )
+    return rows
+
+
+def table(rows: Sequence[dict[str, Any]]) -> str:
+    """The rows as a Markdown table."""
+    head = (
+        "| lattice | solver | steps | core steps/s | env steps/s | core ms/step | env ms/step "
+        "| env overhead ms/step | overhead / core step |"
+    )
+    lines = [head, "|" + " --- |" * 9]
+    for r in rows:
+        lines.append(
+            f"| {r['size']} | {r['solver']} | {r['steps']} | {r['core_steps_per_s']:.1f} "
+            f"| {r['env_steps_per_s']:.1f} | {r['core_ms']:.3f} | {r['env_ms']:.3f} "
+            f"| {r['overhead_ms']:.3f} | {r['overhead_ratio']:.1%} |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m agents.bench_env", description=__doc__.split("\n")[0]
+    )
+    parser.add_argument("--sizes", type=int, nargs="+", default=[32, 64], help="L of L x L [32 64]")
+    parser.add_argument("--steps", type=int, default=200, help="breaks per run [200]")
+    parser.add_argument("--seed", type=int, default=0, help="realization [0]")
+    parser.add_argument("--repeats", type=int, default=3, help="best of this many runs [3]")
+    parser.add_argument("--solver", default="auto", help="elastic solver [auto]")
+    parser.add_argument("--observation", default="interface", help="observation kind [interface]")
+    args = parser.parse_args(argv)
+    rows = bench(
+        args.sizes,
+        steps=args.steps,
+        seed=args.seed,
+        repeats=args.repeats,
+        solver=args.solver,
+        env_options={"observation": args.observation},
+    )
+    print(table(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
