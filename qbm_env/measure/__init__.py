@@ -196,15 +196,15 @@ def measure_crack(
             lat.boundary == "periodic" and names & {"chemical_length", "D_C", "chi"}
         ):
             on_bb = backbone_mask(graph)
-        if "backbone_size" in names:
-            out["backbone_size"] = int(np.count_nonzero(on_bb))
-        if "D_B" in names:
-            assert on_bb is not None
-            if on_bb.any():
-                bc = box_count(graph_points(graph, kind, on_bb), L, **box_kw)
+            if "backbone_size" in names:
+                out["backbone_size"] = int(np.count_nonzero(on_bb))
+            if "D_B" in names:
+                bc = (
+                    box_count(graph_points(graph, kind, on_bb), L, **box_kw)
+                    if on_bb.any()
+                    else None
+                )
                 out.update(_box_fields("D_B", bc))
-            else:
-                out.update(_box_fields("D_B", None))
         if names & {"chemical_length", "D_C", "chi"}:
             path = path_of(graph, on_bb)
             if "chemical_length" in names:
@@ -286,7 +286,8 @@ class _CrackInput:
         )
         if "n_bonds" in rec and int(rec["n_bonds"]) != self.lattice.n_bonds:
             raise ValueError(
-                f"crack record says n_bonds={rec['n_bonds']}, the lattice has {self.lattice.n_bonds}"
+                f"crack record says n_bonds={rec['n_bonds']}, "
+                f"the lattice has {self.lattice.n_bonds}"
             )
         self.order = np.asarray(rec["broken"], dtype=np.int64)
         self.logy_min = [None if v is None else float(v) for v in rec.get("logy_min", [])]
@@ -376,12 +377,12 @@ def _chi_fields(path: ChemicalPath | None, lat: Lattice, opts: dict[str, Any]) -
     if path is None:
         return {"chi": None, "chi_err": None, "roughness_l": None, "roughness_W2": None}
     period = lat.height if path.periodic else None
-    l, W2 = roughness(path.coords, opts.get("roughness_windows"), period=period)
-    chi, err = fit_roughness(l, W2, opts.get("roughness_range"))
+    ell, W2 = roughness(path.coords, opts.get("roughness_windows"), period=period)
+    chi, err = fit_roughness(ell, W2, opts.get("roughness_range"))
     return {
         "chi": _finite_or_none(chi),
         "chi_err": _finite_or_none(err),
-        "roughness_l": [int(v) for v in l],
+        "roughness_l": [int(v) for v in ell],
         "roughness_W2": [float(v) for v in W2],
     }
 

@@ -124,8 +124,9 @@ def _tree_levels(lattice: Lattice, ends: np.ndarray, seam_step: np.ndarray) -> n
     """Vertical image of each node along a breadth-first spanning forest of the crack.
 
     Each component's root keeps image 0: the seed bond's visited node for the component
-    holding the seed, the lowest node id for any other one. A virtual node joined to every
-    root lets one breadth-first search cover the whole forest.
+    holding the seed; for any other one, as if it had grown from its middle, the node
+    nearest row ``H/2`` (lowest id on ties). A virtual node joined to every root lets one
+    breadth-first search cover the whole forest.
     """
     n = lattice.n_nodes
     touched = np.zeros(n, dtype=bool)
@@ -139,7 +140,9 @@ def _tree_levels(lattice: Lattice, ends: np.ndarray, seam_step: np.ndarray) -> n
     first = {}
     if touched[seed_node]:
         first[int(label[seed_node])] = seed_node
-    for v in crack_nodes[np.unique(label[crack_nodes], return_index=True)[1]]:
+    middle = np.abs(crack_nodes // lattice.width - lattice.height // 2)
+    by_middle = crack_nodes[np.lexsort((crack_nodes, middle))]
+    for v in by_middle[np.unique(label[by_middle], return_index=True)[1]]:
         first.setdefault(int(label[v]), int(v))
     roots = np.array(sorted(first.values()), dtype=np.int64)
     virtual = n

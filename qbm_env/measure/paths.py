@@ -205,6 +205,9 @@ def _winding_cycle(graph: CrackGraph, mask: np.ndarray) -> ChemicalPath:
     _, seq = best
     node_seq = nodes[seq % nb]
     image = seq // nb - K
+    # Draw the cycle where the unwrapped crack is: lowest rows as close as whole periods allow.
+    path_rows = urow[seq % nb] + image * H
+    image = image + round((int(urow.min()) - int(path_rows.min())) / H)
     coords = graph.coords[node_seq] + image[:, None] * period_shift(lat)
     adj = graph.adjacency(mask)
     return ChemicalPath(

@@ -93,15 +93,15 @@ def roughness(
     s2 = np.bincount(rel, weights=ii * ii, minlength=rows_needed)
     c_cnt, c_s1, c_s2 = (np.concatenate([[0.0], np.cumsum(a)]) for a in (cnt, s1, s2))
     W2 = np.zeros(len(ls))
-    for k, (l, ns) in enumerate(zip(ls, n_starts, strict=True)):
+    for k, (ell, ns) in enumerate(zip(ls, n_starts, strict=True)):
         start = np.arange(ns)
-        n_w = c_cnt[start + l] - c_cnt[start]
+        n_w = c_cnt[start + ell] - c_cnt[start]
         # A connected path visits every row of its extent; empty windows (a gapped point
         # set given by hand) are skipped.
         full = n_w > 0
         start, n_w = start[full], n_w[full]
-        m1 = (c_s1[start + l] - c_s1[start]) / n_w
-        m2 = (c_s2[start + l] - c_s2[start]) / n_w
+        m1 = (c_s1[start + ell] - c_s1[start]) / n_w
+        m2 = (c_s2[start + ell] - c_s2[start]) / n_w
         W2[k] = float(np.mean(np.maximum(m2 - m1 * m1, 0.0))) if len(n_w) else 0.0
     return ls, W2
 
@@ -114,14 +114,14 @@ def _as_windows(windows: object) -> np.ndarray:
 
 
 def fit_roughness(
-    l: object, W2: object, l_range: tuple[float, float] | None = None
+    ell: object, W2: object, l_range: tuple[float, float] | None = None
 ) -> tuple[float | None, float | None]:
     """Roughness exponent ``chi`` (``W ~ l^chi``) and its standard error from ``W(l)^2``.
 
     Parameters
     ----------
-    l, W2 : array_like
-        Window sizes and mean squared widths, as :func:`roughness` returns them (note: the
+    ell, W2 : array_like
+        Window sizes ``l`` and mean squared widths, as :func:`roughness` returns them (note: the
         *squared* width).
     l_range : (l_min, l_max), optional
         Window sizes fitted (inclusive); default ``4 <= l <= max(l) / 4`` when that leaves
@@ -133,7 +133,7 @@ def fit_roughness(
         Half the slope of ``log W2`` against ``log l``; None where the fit is undefined
         (for instance a straight path, ``W2 = 0``).
     """
-    la = np.asarray(l, dtype=float).ravel()
+    la = np.asarray(ell, dtype=float).ravel()
     wa = np.asarray(W2, dtype=float).ravel()
     if l_range is None:
         sel = (la >= 4) & (la <= la.max(initial=0.0) / 4)
@@ -172,12 +172,12 @@ def ensemble_roughness(
     if len(profiles) == 0:
         return {"l": [], "W2": [], "W2_err": [], "chi": None, "chi_err": None}
     common = np.asarray(profiles[0][0], dtype=np.int64)
-    for l, _ in profiles[1:]:
-        common = np.intersect1d(common, np.asarray(l, dtype=np.int64))
+    for ell, _ in profiles[1:]:
+        common = np.intersect1d(common, np.asarray(ell, dtype=np.int64))
     table = np.array(
         [
-            np.asarray(W2, dtype=float)[np.isin(np.asarray(l, dtype=np.int64), common)]
-            for l, W2 in profiles
+            np.asarray(W2, dtype=float)[np.isin(np.asarray(ell, dtype=np.int64), common)]
+            for ell, W2 in profiles
         ]
     )
     n = len(table)
