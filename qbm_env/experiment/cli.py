@@ -146,7 +146,11 @@ def run_from_args(args: argparse.Namespace) -> int:
             print(f"  failed: seed {seed} of {key}: {error}", file=sys.stderr)
         failed = len(report.failed)
     written = write_report(
-        out, title=f"qbm experiment {study.name}", command=command, plots=not args.no_plots
+        out,
+        title=f"qbm experiment {study.name}",
+        command=command,
+        plots=not args.no_plots,
+        options=study.options,
     )
     print("wrote " + ", ".join(str(p) for p in written))
     return 1 if failed else 0
@@ -171,18 +175,12 @@ def command_line(args: argparse.Namespace) -> str:
 
 
 def check_metrics(metrics: tuple[str, ...]) -> None:
-    """Reject unknown measurement names early, by name (when ``qbm_env.measure`` exists)."""
-    try:
-        from qbm_env.measure import METRICS
-    except ImportError:
-        from qbm_env.experiment.runner import BASIC_METRICS
+    """Reject unknown measurement names early, by name."""
+    from qbm_env.measure import METRICS
 
-        known: tuple[str, ...] = BASIC_METRICS
-    else:
-        known = tuple(METRICS)
-    unknown = [m for m in metrics if m not in known]
+    unknown = [m for m in metrics if m not in METRICS]
     if unknown:
-        raise QBMConfigError(f"unknown metric(s) {unknown}; valid ones are {list(known)}")
+        raise QBMConfigError(f"unknown metric(s) {unknown}; valid ones are {list(METRICS)}")
 
 
 def main(argv: list[str] | None = None) -> int:

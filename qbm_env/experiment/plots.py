@@ -44,6 +44,12 @@ def _figure(figsize: tuple[float, float]) -> Any:
     return Figure(figsize=figsize)
 
 
+def _null_formatter() -> Any:
+    from matplotlib.ticker import NullFormatter
+
+    return NullFormatter()
+
+
 def _save(fig: Any, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
@@ -87,16 +93,16 @@ def write_plots(
     for what, maker in makers:
         try:
             path = maker(summaries, folder, varied, title)
-        except (ImportError, NotImplementedError) as exc:
-            notes.append(f"No {what}: {type(exc).__name__} {exc}".rstrip())
+        except ImportError as exc:
+            notes.append(f"No {what}: {exc}")
             continue
         if path is not None:
             paths.append(path)
     for s in summaries:
         try:
             paths.append(plot_crack(s, folder, varied))
-        except (ImportError, NotImplementedError) as exc:
-            notes.append(f"No crack picture: {type(exc).__name__} {exc}".rstrip())
+        except ImportError as exc:
+            notes.append(f"No crack pictures: {exc}")
             break
     return paths, notes
 
@@ -151,6 +157,7 @@ def plot_error_vs_cpu(
     ncol = min(3, max(1, len(names)))
     nrow = max(1, math.ceil(len(names) / ncol))
     fig = _figure((4.2 * ncol, 3.3 * nrow))
+    legend_done = False
     for i, name in enumerate(names):
         ax = fig.add_subplot(nrow, ncol, i + 1)
         drew = False
@@ -166,10 +173,13 @@ def plot_error_vs_cpu(
             first = [error_against_cpu(s, name) for s in summaries]
             y0 = np.nanmedian([f[2][0] * math.sqrt(f[1][0]) for f in first if len(f[2])])
             ax.loglog(t_ref, y0 / np.sqrt(t_ref), "k:", lw=1, label="∝ t^-1/2")
+        ax.xaxis.set_minor_formatter(_null_formatter())
+        ax.yaxis.set_minor_formatter(_null_formatter())
         ax.set_xlabel("CPU time (s)")
         ax.set_ylabel(f"s.e. of {name}")
-        if i == 0:
+        if drew and not legend_done:
             ax.legend(fontsize=6)
+            legend_done = True
     fig.suptitle(f"{title}: standard error against CPU time".strip(": "), fontsize=9)
     return _save(fig, path)
 
@@ -182,41 +192,65 @@ def _broken(line: dict[str, Any]) -> np.ndarray:
     return np.asarray(line["broken"], dtype=np.int64)
 
 
+def _box_data(s: PointSummary, name: str) -> tuple[np.ndarray, np.ndarray, list[float]] | None:
+    """Box sides, counts per realization (rows) and the fit range of ``name`` at a point."""
+    rows, sizes, fit = [], None, [math.inf, 0.0]
+    for line in s.lines:
+        m = line.get("measurements", {})
+        if m.get(f"{name}_sizes") is None or m.get(f"{name}_counts") is None:
+            continue
+        if sizes is None:
+            sizes = np.asarray(m[f"{name}_sizes"], dtype=float)
+        if len(m[f"{name}_sizes"]) != len(sizes):
+            continue
+        rows.append(np.asarray(m[f"{name}_counts"], dtype=float))
+        if m.get(f"{name}_range"):
+            fit = [min(fit[0], m[f"{name}_range"][0]), max(fit[1], m[f"{name}_range"][1])]
+    if sizes is None or not rows:
+        return None
+    if not math.isfinite(fit[0]):
+        fit = [float(sizes.min()), float(sizes.max())]
+    return sizes, np.array(rows), fit
+
+
 def plot_box_counting(
     summaries: Sequence[PointSummary], folder: Path, varied: Sequence[str], title: str = ""
-) -> Path:
-    """Ensemble-mean ``log N(s)`` against ``log s`` per point, with the fitted power law."""
-    from qbm_env.measure import box_count, crack_points, fit_loglog
+) -> Path | None:
+    """Ensemble-mean ``N(s)`` per point (log-log) with the fitted power law of ``D_f``.
+
+    The mean is geometric (of ``log N``) over the realizations, fitted by least squares
+    over the realizations' fit range; the label gives that ensemble slope and its error.
+    """
+    from qbm_env.measure import fit_loglog
 
     fig = _figure((5.5, 4.2))
     ax = fig.add_subplot()
+    drew = False
     for s in summaries:
-        lat = _lattice(s.params)
-        counts = []
-        sizes = None
-        for line in s.lines:
-            bc = box_count(crack_points(lat, _broken(line)), max(lat.width, lat.height))
-            sizes = np.asarray(bc.sizes, dtype=float)
-            counts.append(np.log(np.asarray(bc.counts, dtype=float)))
-        assert sizes is not None
-        mean = np.mean(counts, axis=0)
-        slope, err = fit_loglog(sizes, np.exp(mean))
+        data = _box_data(s, "D_f")
+        if data is None:
+            continue
+        sizes, counts, (lo, hi) = data
+        with np.errstate(divide="ignore"):
+            logc = np.log(counts)
+        mean = np.mean(logc, axis=0)
+        sel = (sizes >= lo) & (sizes <= hi) & np.isfinite(mean)
+        slope, err = fit_loglog(sizes[sel], np.exp(mean[sel]))
         label = _point_name(s.params, varied)
         if slope is not None:
             label += f": D = {-slope:.3f}" + (f" ± {err:.3f}" if err is not None else "")
-        line_ = ax.plot(np.log2(sizes), mean / math.log(2), "o", ms=4, label=label)[0]
+        mark = ax.loglog(sizes, np.exp(mean), "o", ms=4, label=label)[0]
         if slope is not None:
-            b0 = np.mean(mean - slope * np.log(sizes))
-            ax.plot(
-                np.log2(sizes),
-                (b0 + slope * np.log(sizes)) / math.log(2),
-                "-",
-                color=line_.get_color(),
-                lw=1,
-            )
-    ax.set_xlabel("log2 s (box side)")
-    ax.set_ylabel("log2 N(s) (ensemble mean)")
-    ax.set_title(f"{title}: box counting".strip(": "), fontsize=9)
+            x = sizes[sel]
+            b0 = np.mean(mean[sel] - slope * np.log(x))
+            ax.loglog(x, np.exp(b0 + slope * np.log(x)), "-", color=mark.get_color(), lw=1)
+        drew = True
+    if not drew:
+        return None
+    ax.set_xscale("log", base=2)
+    ax.set_xlabel("box side s")
+    ax.set_ylabel("N(s) (geometric mean over realizations)")
+    ax.set_title(f"{title}: box counting of the crack".strip(": "), fontsize=9)
     ax.legend(fontsize=7)
     return _save(fig, folder / "box_counting.png")
 
@@ -224,37 +258,38 @@ def plot_box_counting(
 def plot_roughness(
     summaries: Sequence[PointSummary], folder: Path, varied: Sequence[str], title: str = ""
 ) -> Path | None:
-    """``W(l)`` of the chemical path (pooled over realizations), log-log, with ``chi``."""
-    from qbm_env.measure import chemical_path, fit_roughness, roughness
+    """Ensemble ``W(l)`` of the chemical path, log-log, with the fitted ``l^chi``."""
+    from qbm_env.measure import ensemble_roughness
 
     fig = _figure((5.5, 4.2))
     ax = fig.add_subplot()
+    drew = False
     for s in summaries:
-        lat = _lattice(s.params)
-        period = lat.height if lat.boundary == "periodic" else None
-        pooled: dict[float, list[float]] = {}
-        for line in s.lines:
-            path = chemical_path(lat, _broken(line))
-            if path is None:
-                continue
-            ls, w2 = roughness(path.coords, period=period)
-            for l_, v in zip(np.asarray(ls, float), np.asarray(w2, float), strict=True):
-                pooled.setdefault(float(l_), []).append(float(v))
-        if not pooled:
+        profiles = [
+            (ln["measurements"]["roughness_l"], ln["measurements"]["roughness_W2"])
+            for ln in s.lines
+            if ln.get("measurements", {}).get("roughness_l") is not None
+        ]
+        if len(profiles) < 2:
             continue
-        ls_ = np.array(sorted(pooled))
-        w2_ = np.array([np.mean(pooled[v]) for v in ls_])
-        chi, err = fit_roughness(ls_, w2_)
+        r: dict[str, Any] = dict(ensemble_roughness(profiles))
+        ell = np.asarray(r["l"], dtype=float)
+        w = np.sqrt(np.asarray(r["W2"], dtype=float))
         label = _point_name(s.params, varied)
+        chi = r["chi"]
         if chi is not None:
+            err = r["chi_err"]
             label += f": chi = {chi:.3f}" + (f" ± {err:.3f}" if err is not None else "")
-        pts = ls_ > 0
-        line_ = ax.loglog(ls_[pts], np.sqrt(w2_[pts]), "o", ms=3, label=label)[0]
-        if chi is not None:
-            c = np.exp(
-                np.mean(0.5 * np.log(w2_[pts & (w2_ > 0)]) - chi * np.log(ls_[pts & (w2_ > 0)]))
-            )
-            ax.loglog(ls_[pts], c * ls_[pts] ** chi, "-", color=line_.get_color(), lw=1)
+        ok = (ell > 0) & (w > 0)
+        mark = ax.loglog(ell[ok], w[ok], "o", ms=3, label=label)[0]
+        fitted = _fitted_windows(ell, w**2, chi) & ok
+        if chi is not None and fitted.any():
+            x = ell[fitted]
+            c = np.exp(np.mean(np.log(w[fitted]) - float(chi) * np.log(x)))
+            ax.loglog(x, c * x ** float(chi), "-", color=mark.get_color(), lw=1.2)
+        drew = True
+    if not drew:
+        return None
     ax.set_xlabel("window l (rows)")
     ax.set_ylabel("W(l)")
     ax.set_title(f"{title}: roughness of the chemical path".strip(": "), fontsize=9)
@@ -262,33 +297,53 @@ def plot_roughness(
     return _save(fig, folder / "roughness.png")
 
 
+def _fitted_windows(ell: np.ndarray, W2: np.ndarray, chi: float | None) -> np.ndarray:
+    """The windows that :func:`qbm_env.measure.fit_roughness` fitted to give ``chi``."""
+    from qbm_env.measure import fit_roughness
+
+    for sel in ((ell >= 4) & (ell <= ell.max(initial=0.0) / 4), ell >= 2):
+        if sel.any() and chi is not None:
+            c, _ = fit_roughness(ell, W2, (float(ell[sel].min()), float(ell[sel].max())))
+            if c is not None and math.isclose(c, chi, rel_tol=1e-9, abs_tol=1e-12):
+                return sel
+    return np.zeros(len(ell), dtype=bool)
+
+
 def plot_acceptance(
     summaries: Sequence[PointSummary], folder: Path, varied: Sequence[str], title: str = ""
 ) -> Path | None:
-    """``a(x)`` per point from the summed acceptance counts (``None`` if none measured)."""
-    from qbm_env.measure import acceptance_ratio
+    """``a(z)`` per point from the acceptance counts summed over its realizations."""
+    from qbm_env.measure import P_C, acceptance_ratio
 
     fig = _figure((5.5, 4.2))
     ax = fig.add_subplot()
     drew = False
     for s in summaries:
-        data = [ln["measurements"].get("acceptance") for ln in s.lines]
-        data = [d for d in data if d]
-        if not data:
+        meas = [ln.get("measurements", {}) for ln in s.lines]
+        meas = [m for m in meas if m.get("acceptance_accepted") is not None]
+        if not meas:
             continue
-        accepted = np.sum([np.asarray(d["accepted"], float) for d in data], axis=0)
-        offered = np.sum([np.asarray(d["offered"], float) for d in data], axis=0)
-        edges = np.asarray(data[0]["edges"], float)
-        centres, ratio = acceptance_ratio(accepted, offered)
-        centres = 0.5 * (edges[:-1] + edges[1:]) if len(centres) != len(edges) - 1 else centres
-        ax.plot(centres, ratio, "o-", ms=3, label=_point_name(s.params, varied))
+        edges = np.asarray(meas[0]["acceptance_edges"], dtype=float)
+        acc = np.sum([np.asarray(m["acceptance_accepted"], float) for m in meas], axis=0)
+        off = np.sum([np.asarray(m["acceptance_offered"], float) for m in meas], axis=0)
+        ratio, err = acceptance_ratio(acc, off)
+        centres = 0.5 * (edges[:-1] + edges[1:])
+        ax.errorbar(
+            centres,
+            ratio,
+            yerr=err,
+            marker="o",
+            ms=3,
+            capsize=2,
+            label=_point_name(s.params, varied),
+        )
         drew = True
     if not drew:
         return None
-    ax.axvline(2 * math.sin(math.pi / 18), color="0.5", ls=":", lw=1, label="p_c")
-    ax.axvline(1 - 2 * math.sin(math.pi / 18), color="0.5", ls="--", lw=1, label="1 - p_c")
+    ax.axvline(P_C, color="0.5", ls=":", lw=1, label=f"p_c = {P_C:.4f}")
+    ax.axvline(1 - P_C, color="0.5", ls="--", lw=1, label=f"1 - p_c = {1 - P_C:.4f}")
     ax.set_xlabel("z = (x / x_sup)^a")
-    ax.set_ylabel("a(x): broken / offered")
+    ax.set_ylabel("a(z): broken / offered")
     ax.set_title(f"{title}: acceptance profile".strip(": "), fontsize=9)
     ax.legend(fontsize=7)
     return _save(fig, folder / "acceptance.png")
@@ -296,41 +351,43 @@ def plot_acceptance(
 
 def plot_crack(s: PointSummary, folder: Path, varied: Sequence[str]) -> Path:
     """The crack of the lowest seed of a point, with its backbone and chemical path."""
+    from qbm_env.measure import backbone, chemical_path
     from qbm_env.plot import draw_crack
 
     line = s.lines[0]
     lat = _lattice(s.params)
     broken = _broken(line)
     scale = 7.0 / max(lat.width, lat.height * math.sqrt(3) / 2)
-    fig = _figure((max(4.0, lat.width * scale), max(3.5, lat.height * math.sqrt(3) / 2 * scale)))
+    fig = _figure(
+        (max(4.0, lat.width * scale), max(3.5, lat.height * math.sqrt(3) / 2 * scale + 0.5))
+    )
     ax = fig.add_subplot()
-    draw_crack(ax, lat, broken, color="0.55", linewidth=1.0, label="crack")
-    notes = []
-    try:
-        from qbm_env.measure import backbone, chemical_path
-
-        bb = np.asarray(backbone(lat, broken), dtype=np.int64)
-        if bb.dtype == bool or (len(bb) == lat.n_bonds and set(np.unique(bb)) <= {0, 1}):
-            bb = np.flatnonzero(bb)
-        draw_crack(ax, lat, bb, color="tab:orange", linewidth=1.6, outline=False, label="backbone")
-        path = chemical_path(lat, broken)
-        if path is not None:
-            draw_crack(
-                ax,
-                lat,
-                np.asarray(path.bonds, dtype=np.int64),
-                color="crimson",
-                linewidth=2.2,
-                outline=False,
-                label=f"chemical path ({path.length})",
-            )
-    except NotImplementedError:
-        notes.append("backbone and path not measured")
-    ax.legend(fontsize=7, loc="upper right")
+    draw_crack(ax, lat, broken, color="0.6", linewidth=1.0, label=f"crack ({len(broken)})")
+    bb = backbone(lat, broken)
+    draw_crack(
+        ax,
+        lat,
+        bb,
+        color="tab:orange",
+        linewidth=1.8,
+        outline=False,
+        label=f"backbone ({len(bb)})",
+    )
+    path = chemical_path(lat, broken)
+    if path is not None:
+        draw_crack(
+            ax,
+            lat,
+            np.asarray(path.bonds, dtype=np.int64),
+            color="crimson",
+            linewidth=2.4,
+            outline=False,
+            label=f"chemical path ({path.length})",
+        )
+    ax.legend(fontsize=7, loc="upper right", framealpha=0.9)
     name = _point_name(s.params, varied) or _point_name(s.params, ["size"])
     ax.set_title(
-        f"{name} seed {line['seed']}: {line['n_broken']} bonds, {line['stop_reason']}"
-        + (f" ({notes[0]})" if notes else ""),
+        f"{name} seed {line['seed']}: {line['n_broken']} bonds, {line['stop_reason']}",
         fontsize=8,
     )
     return _save(fig, folder / f"crack_{_slug(name)}_seed{line['seed']}.png")

@@ -51,9 +51,6 @@ THREAD_VARIABLES = (
     "VECLIB_MAXIMUM_THREADS",
     "NUMEXPR_NUM_THREADS",
 )
-# The measurements that need only the simulation itself (made here when qbm_env.measure
-# cannot be imported); "strength" also gives "log_strength".
-BASIC_METRICS = ("n_broken", "strength")
 
 
 def point_params(config: QBMConfig) -> dict[str, Any]:
@@ -132,38 +129,12 @@ def run_task(task: Task) -> dict[str, Any]:
 
 
 def measure(sim: Any, metrics: Sequence[str] | None, options: Mapping[str, Any]) -> dict[str, Any]:
-    """The measurements of a finished simulation (``qbm_env.measure``, MODEL.md §5).
+    """The measurements of a finished simulation (``qbm_env.measure``, MODEL.md §5)."""
+    from qbm_env.measure import measure_crack
 
-    Where ``qbm_env.measure`` is missing (or not built yet) only :data:`BASIC_METRICS`
-    are made here; asking for another one then raises.
-    """
-    wanted = tuple(metrics) if metrics is not None else None
-    try:
-        from qbm_env.measure import measure_crack
-
-        if wanted is None:
-            return dict(measure_crack(sim, **options))
-        return dict(measure_crack(sim, metrics=wanted, **options))
-    except (ImportError, NotImplementedError):
-        basic = wanted if wanted is not None else BASIC_METRICS
-        if any(m not in BASIC_METRICS for m in basic):
-            raise
-        return _basic_measurements(sim, basic)
-
-
-def _basic_measurements(sim: Any, metrics: Sequence[str]) -> dict[str, Any]:
-    logy = np.asarray(sim.history.logy_min, dtype=float)
-    finite = logy[np.isfinite(logy)]
-    log_strength = float(finite.max()) if len(finite) else float("nan")
-    values = {
-        "n_broken": int(sim.n_broken),
-        "log_strength": log_strength,
-        "strength": math.exp(log_strength) if math.isfinite(log_strength) else float("nan"),
-    }
-    out = {m: values[m] for m in metrics}
-    if "strength" in metrics:
-        out["log_strength"] = log_strength
-    return out
+    if metrics is None:
+        return dict(measure_crack(sim, **options))
+    return dict(measure_crack(sim, metrics=tuple(metrics), **options))
 
 
 def jsonable(value: Any) -> Any:

@@ -20,6 +20,8 @@ from typing import Any
 
 import numpy as np
 
+from qbm_env.measure import acceptance_step, box_convention, ensemble_roughness
+
 # Measurements that the table shows first, in this order, when present.
 PREFERRED_ORDER = (
     "n_broken",
@@ -28,11 +30,15 @@ PREFERRED_ORDER = (
     "D_C",
     "backbone_size",
     "D_B",
+    "chi",
+    "chi_ensemble",
+    "acceptance_step",
     "log_strength",
     "strength",
 )
 # Scalars that describe another estimate (its error or range), not estimates of their own.
 _NOT_ESTIMATES_SUFFIXES = ("_err", "_range", "_lo", "_hi")
+_NOT_ESTIMATES = ("acceptance_steps",)
 
 
 @dataclass
@@ -101,7 +107,11 @@ def scalar_names(lines: Sequence[Mapping[str, Any]]) -> list[str]:
         for name, value in ln.get("measurements", {}).items():
             ok = value is None or (isinstance(value, int | float) and not isinstance(value, bool))
             names[name] = names.get(name, True) and ok
-    scalars = [n for n, ok in names.items() if ok and not n.endswith(_NOT_ESTIMATES_SUFFIXES)]
+    scalars = [
+        n
+        for n, ok in names.items()
+        if ok and not n.endswith(_NOT_ESTIMATES_SUFFIXES) and n not in _NOT_ESTIMATES
+    ]
     if "n_broken" not in scalars:
         scalars.insert(0, "n_broken")
     first = [n for n in PREFERRED_ORDER if n in scalars]
@@ -137,7 +147,58 @@ def summarize(lines: Iterable[Mapping[str, Any]]) -> list[PointSummary]:
             raise ValueError(f"point {ps.key}: seed listed twice")
         for name in scalar_names(ps.lines):
             ps.estimates[name] = mean_se(_floats(metric_values(ps.lines, name)))
+        ps.estimates.update(ensemble_estimates(ps.lines))
     return sorted(groups.values(), key=lambda ps: _sort_key(ps.params))
+
+
+def ensemble_estimates(lines: Sequence[Mapping[str, Any]]) -> dict[str, Estimate]:
+    """Estimates that pool the realizations of a point rather than average them.
+
+    - ``chi_ensemble``: ``chi`` of the mean ``W(l)^2`` over the realizations' chemical
+      paths (:func:`qbm_env.measure.ensemble_roughness`, jackknife error);
+    - ``acceptance_step``: where the summed acceptance profile ``a(z)`` falls through 1/2
+      (:func:`qbm_env.measure.acceptance_step`), with a jackknife error over realizations.
+    """
+    out: dict[str, Estimate] = {}
+    meas = [ln.get("measurements", {}) for ln in lines]
+    profiles = [
+        (m["roughness_l"], m["roughness_W2"]) for m in meas if m.get("roughness_l") is not None
+    ]
+    if len(profiles) >= 2:
+        r: dict[str, Any] = dict(ensemble_roughness(profiles))
+        if r["chi"] is not None:
+            err = r["chi_err"]
+            out["chi_ensemble"] = Estimate(
+                float(r["chi"]), float(err) if err is not None else float("nan"), len(profiles)
+            )
+    counts = [
+        (np.asarray(m["acceptance_accepted"]), np.asarray(m["acceptance_offered"]))
+        for m in meas
+        if m.get("acceptance_accepted") is not None
+    ]
+    if counts:
+        edges = next(m["acceptance_edges"] for m in meas if m.get("acceptance_edges"))
+        acc = np.sum([c[0] for c in counts], axis=0)
+        off = np.sum([c[1] for c in counts], axis=0)
+        z = acceptance_step(edges, acc, off)
+        if z is not None:
+            out["acceptance_step"] = Estimate(
+                float(z), _jackknife_step(edges, counts, acc, off), len(counts)
+            )
+    return out
+
+
+def _jackknife_step(
+    edges: Any, counts: Sequence[tuple[np.ndarray, np.ndarray]], acc: np.ndarray, off: np.ndarray
+) -> float:
+    n = len(counts)
+    if n < 3:
+        return float("nan")
+    loo = [acceptance_step(edges, acc - a, off - o) for a, o in counts]
+    if any(v is None for v in loo):
+        return float("nan")
+    v = np.asarray(loo, dtype=float)
+    return float(np.sqrt((n - 1) / n * np.sum((v - v.mean()) ** 2)))
 
 
 def _floats(values: Iterable[Any]) -> list[float]:
@@ -263,6 +324,33 @@ def error_against_cpu(
     return k, t[1:], se
 
 
+_POOLED_NOTES = {
+    "chi_ensemble": "chi of the ensemble-mean W(l)^2 of the chemical paths (jackknife error "
+    "over realizations); chi is the mean of the per-path fits.",
+    "acceptance_step": "where the acceptance profile a(z), counts summed over the "
+    "realizations, falls through 1/2 (jackknife error over realizations).",
+}
+
+
+def dimension_note(summaries: Sequence[PointSummary], options: Mapping[str, Any]) -> str:
+    """How the dimensions were measured: the box-counting convention and the fit ranges."""
+    ranges: dict[str, set[tuple[int, float, float]]] = {}
+    for s in summaries:
+        for ln in s.lines:
+            for name in ("D_f", "D_C", "D_B"):
+                rng = ln.get("measurements", {}).get(f"{name}_range")
+                if rng:
+                    L = max(int(s.params["width"]), int(s.params["height"]))
+                    ranges.setdefault(name, set()).add((L, float(rng[0]), float(rng[1])))
+    if not ranges:
+        return ""
+    parts = []
+    for name, found in ranges.items():
+        by_size = ", ".join(f"{lo:g}..{hi:g} at L = {L}" for L, lo, hi in sorted(found))
+        parts.append(f"{name} fitted over s = {by_size}")
+    return f"Dimensions: {box_convention(**options)}; " + "; ".join(parts) + "."
+
+
 def error_table(summaries: Sequence[PointSummary]) -> str:
     """CSV of :func:`error_against_cpu` for every point and estimate (long format)."""
     buf = io.StringIO()
@@ -281,6 +369,7 @@ def write_report(
     command: str = "",
     plots: bool = True,
     metrics: Sequence[str] | None = None,
+    options: Mapping[str, Any] | None = None,
 ) -> list[Path]:
     """Write ``summary.md``, ``summary.csv``, ``error_vs_cpu.csv`` and the plots of ``out``.
 
@@ -322,6 +411,12 @@ def write_report(
         "",
         markdown_table(summaries, metrics) if summaries else "(no realizations yet)\n",
     ]
+    dims = dimension_note(summaries, options or {})
+    if dims:
+        md += [dims, ""]
+    for name, text in _POOLED_NOTES.items():
+        if any(name in s.estimates for s in summaries):
+            md += [f"{name}: {text}", ""]
     if figures:
         md += ["## Plots", ""]
         md += [f"![{p.stem}]({p.relative_to(out).as_posix()})" for p in figures]
