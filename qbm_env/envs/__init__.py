@@ -14,16 +14,19 @@ from qbm_env.config import QBMConfig
 
 ENV_ID = "QBM-v0"
 ENTRY_POINT = "qbm_env.envs.qbm:QBMEnv"
-#: Registered step limit: above the bond count of the default 64 x 64 lattice, so that a
-#: default episode ends at breakdown; give ``max_episode_steps=`` to ``gym.make`` to shorten.
-MAX_EPISODE_STEPS = 20_000
+#: Registered ``step_limit`` (env steps per episode): above the bond count of the default
+#: 64 x 64 lattice, so that a default episode ends at breakdown; ``gym.make("QBM-v0",
+#: step_limit=N)`` shortens it. It is the env's own limit, not a ``TimeLimit`` wrapper, so
+#: that a truncated episode's last ``info`` still carries the crack metrics.
+STEP_LIMIT = 20_000
 
 
 def register_envs() -> None:
     """Register ``QBM-v0`` with Gymnasium (idempotent: a second call does nothing).
 
     The registered keyword arguments are the model's parameters with their defaults
-    (:class:`qbm_env.QBMConfig`); ``gym.make("QBM-v0", width=32, ...)`` overrides them.
+    (:class:`qbm_env.QBMConfig`) and ``step_limit=STEP_LIMIT``; ``gym.make("QBM-v0",
+    width=32, ...)`` overrides them.
     """
     from gymnasium.envs.registration import register, registry
 
@@ -32,8 +35,7 @@ def register_envs() -> None:
     register(
         id=ENV_ID,
         entry_point=ENTRY_POINT,
-        max_episode_steps=MAX_EPISODE_STEPS,
-        kwargs=QBMConfig().to_dict(),
+        kwargs={**QBMConfig().to_dict(), "step_limit": STEP_LIMIT},
     )
 
 
@@ -53,4 +55,4 @@ def __getattr__(name: str) -> Any:
     raise AttributeError(name)
 
 
-__all__ = ["ENV_ID", "MAX_EPISODE_STEPS", "QBMEnv", "register_envs", "vector_action_masks"]
+__all__ = ["ENV_ID", "STEP_LIMIT", "QBMEnv", "register_envs", "vector_action_masks"]

@@ -147,8 +147,9 @@ class QBMEnv(gym.Env[Any, np.int64]):
     ## Episode End
 
     Terminated at breakdown (``"disconnected"``: the grips are separated; ``"unloaded"``: no
-    interface bond carries load). Truncated when the config's ``max_steps`` stops the run or
-    at the registered step limit (``max_episode_steps``). At the end ``info["stop_reason"]``
+    interface bond carries load). Truncated after ``step_limit`` env steps (registered
+    default :data:`qbm_env.envs.STEP_LIMIT`, invalid actions count) or when the config's
+    ``max_steps`` stops the run (breaks only). At the end ``info["stop_reason"]``
     and ``info["crack"]`` hold the crack metrics: the cheap ``n_broken``, ``n_steps``,
     ``stop_reason`` and ``log_strength`` always, and from ``qbm_env.measure.measure_crack``
     those named in ``metrics`` (default ``None``: its cheap defaults, when available).
@@ -164,6 +165,9 @@ class QBMEnv(gym.Env[Any, np.int64]):
     - ``k``: candidates of the compact kind (default 8);
     - ``reward``: preset name or weights (default ``"regret"``);
     - ``invalid_action``: ``"extremal"`` (default), ``"noop"`` or ``"error"``;
+    - ``step_limit``: env steps before truncation (default ``None``: no limit; registered
+      with :data:`qbm_env.envs.STEP_LIMIT`). Gymnasium's own ``max_episode_steps=`` also
+      works, but its ``TimeLimit`` truncation does not add ``info["crack"]``;
     - ``metrics``: ``measure_crack`` metric names reported at the end (default ``None``: its
       cheap defaults; ``()``: only the env's own);
     - ``render_mode``: ``"rgb_array"`` or ``"human"``; ``render_scale``: pixels per spacing.
@@ -201,6 +205,7 @@ class QBMEnv(gym.Env[Any, np.int64]):
         reward: str | Mapping[str, float] = "regret",
         invalid_action: str = "extremal",
         metrics: Sequence[str] | None = None,
+        step_limit: int | None = None,
         render_mode: str | None = None,
         render_scale: int | None = None,
     ) -> None:
@@ -238,6 +243,11 @@ class QBMEnv(gym.Env[Any, np.int64]):
         self.reward_weights = reward_weights(reward)
         self.invalid_action = invalid_action
         self.metrics = None if metrics is None else tuple(metrics)
+        if step_limit is not None and (
+            isinstance(step_limit, bool) or not isinstance(step_limit, int) or step_limit < 1
+        ):
+            raise ValueError(f"step_limit={step_limit!r}: expected a positive integer or None")
+        self.step_limit = step_limit
         self.render_mode = render_mode
         self.render_scale = render_scale
         self.sim: Simulation | None = None
@@ -314,10 +324,12 @@ class QBMEnv(gym.Env[Any, np.int64]):
         self._energy = energy_after
         self._elapsed += 1
         terminated = sim.stop_reason in ("disconnected", "unloaded")
-        truncated = sim.stop_reason == "max_steps"
-        limit = self.spec.max_episode_steps if self.spec is not None else None
-        end = terminated or truncated or (limit is not None and self._elapsed >= limit)
-        info = self._info(bond=bond, valid=valid, components=components, end=end)
+        truncated = sim.stop_reason == "max_steps" or (
+            not terminated and self.step_limit is not None and self._elapsed >= self.step_limit
+        )
+        info = self._info(
+            bond=bond, valid=valid, components=components, end=terminated or truncated
+        )
         if self.render_mode == "human":
             self.render()
         return self._observe(), reward, terminated, truncated, info
