@@ -89,7 +89,7 @@ def load_entry(
             return None
         if data_digest(arr) != meta.get("sha256"):
             return None
-    except (OSError, ValueError, TypeError, KeyError):
+    except (OSError, EOFError, ValueError, TypeError, KeyError):
         # missing, truncated (mmap longer than the file), unparsable header or sidecar
         return None
     return arr

@@ -289,8 +289,7 @@ def green_for(lattice: Lattice, config: QBMConfig) -> Green:
     Periodic lattices whose table fits ``TABLE_MAX_BYTES`` use the on-disk cache; the
     others a factorisation made once per process.
     """
-    periodic = lattice.boundary == "periodic"
-    use_table = periodic and table_bytes(lattice.width, lattice.height) <= TABLE_MAX_BYTES
+    use_table = uses_table(lattice)
     folder = cache_dir(config.cache_dir) if use_table else None
     mem_key = (
         lattice.width,
@@ -326,6 +325,18 @@ def green_for(lattice: Lattice, config: QBMConfig) -> Green:
             LAST_BUILD.update(seconds=time.perf_counter() - t0, built=1.0)
         _GREENS[mem_key] = green
         return green
+
+
+def uses_table(lattice: Lattice) -> bool:
+    """Whether the solver takes ``G`` from the on-disk periodic table (else a factorisation)."""
+    return lattice.boundary == "periodic" and (
+        table_bytes(lattice.width, lattice.height) <= TABLE_MAX_BYTES
+    )
+
+
+def green_cache_bytes(lattice: Lattice, config: QBMConfig) -> int:
+    """Bytes of the on-disk cache entry the solver uses for this geometry (0: none)."""
+    return table_bytes(lattice.width, lattice.height) if uses_table(lattice) else 0
 
 
 def clear_memory_cache() -> None:

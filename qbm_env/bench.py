@@ -1,0 +1,337 @@
+"""``qbm bench``: run time against accuracy of every elastic solver, on the same realizations.
+
+For each seed the direct solver (the reference) grows the crack and records, at every step,
+the energies of the interface bonds. Each other solver option then
+
+- grows its own crack from the same seed: the time per step, and the first step at which
+  its break sequence departs from the reference one ("never" if it does not);
+- replays the reference break sequence: the largest relative energy error
+  ``max_b |V_b - V_b^ref| / max_b V_b^ref`` over the interface, over all steps.
+
+The options are ``direct``, ``woodbury`` (the fast exact one; its Green's table is loaded or
+built once before the clock starts, and that time is reported apart) and ``cg`` at each
+tolerance of ``--cg-tols``. ``--reference-steps K`` caps the direct run at ``K`` steps (at
+128x128 it costs about a second a step): its time per step is then measured on those steps,
+errors and departures are checked on them, and the other solvers still run to breakdown.
+A plot of the error against the time per step is saved as a PNG (matplotlib, imported only
+then).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from qbm_env.cli import add_model_options, config_from_args
+from qbm_env.config import QBMConfig, QBMConfigError
+from qbm_env.dynamics import Simulation
+from qbm_env.elastic import make_solver
+from qbm_env.lattice import build_lattice
+
+DEFAULT_CG_TOLS = "1e-2,1e-4,1e-6,1e-8,1e-10,1e-12"
+# a solver that never stops on its own (an approximate one with beta = 0 may never see the
+# stress-free state) is cut off at this multiple of the reference's steps
+_RUNAWAY = 3
+
+
+@dataclass
+class Reference:
+    """The direct solver's run of one seed: break order, interfaces and their energies."""
+
+    seed: int
+    order: list[int]
+    interfaces: list[np.ndarray]
+    energies: list[np.ndarray]
+    seconds: float
+    n_steps: int
+
+
+@dataclass
+class Row:
+    """One solver option, aggregated over the seeds."""
+
+    solver: str
+    knob: str
+    seconds: float = 0.0
+    steps: int = 0
+    runs: int = 0
+    max_error: float = 0.0
+    departures: list[int | None] = field(default_factory=list)
+    stops: list[str] = field(default_factory=list)
+
+    @property
+    def ms_per_step(self) -> float:
+        return 1e3 * self.seconds / max(1, self.steps)
+
+
+def configure_parser(parser: argparse.ArgumentParser) -> None:
+    """Options of ``qbm bench`` (model options plus what to compare)."""
+    add_model_options(parser)
+    parser.add_argument("--seeds", type=int, default=3, help="realizations 0..N-1 [default: 3]")
+    parser.add_argument(
+        "--solvers",
+        default="direct,woodbury,cg",
+        help="comma-separated solver options [default: direct,woodbury,cg]",
+    )
+    parser.add_argument(
+        "--cg-tols", default=DEFAULT_CG_TOLS, help=f"cg tolerances [default: {DEFAULT_CG_TOLS}]"
+    )
+    parser.add_argument(
+        "--reference-steps",
+        type=int,
+        default=None,
+        help="cap the direct run (and the comparisons) at this many steps [default: none]",
+    )
+    parser.add_argument("--plot", default="bench.png", help="PNG of error against time per step")
+    parser.add_argument("--no-plot", action="store_true", help="skip the plot")
+    parser.add_argument("--json", default=None, help="also write the results as JSON here")
+
+
+def run_from_args(args: argparse.Namespace) -> int:
+    """Run the benchmark that ``args`` describes and print its table; returns 0."""
+    config = config_from_args(args)
+    if config.eta == 0:
+        raise QBMConfigError("eta=0: invasion percolation makes no elastic solve to benchmark")
+    if args.seeds < 1:
+        raise QBMConfigError(f"seeds={args.seeds}: must be >= 1")
+    if args.reference_steps is not None and args.reference_steps < 1:
+        raise QBMConfigError(f"reference-steps={args.reference_steps}: must be >= 1")
+    solvers = [s.strip() for s in args.solvers.split(",") if s.strip()]
+    for s in solvers:
+        if s not in ("direct", "woodbury", "cg"):
+            raise QBMConfigError(f"solver {s!r} in --solvers: must be one of direct, woodbury, cg")
+    try:
+        tols = [float(t) for t in args.cg_tols.split(",") if t.strip()]
+    except ValueError:
+        raise QBMConfigError(
+            f"cg-tols={args.cg_tols!r}: expected comma-separated numbers"
+        ) from None
+    for t in tols:
+        config.replace(cg_tol=t)  # validates the range
+    result = run_bench(config, range(args.seeds), solvers, tols, args.reference_steps)
+    print(format_result(result))
+    if not args.no_plot:
+        path = save_plot(result, Path(args.plot))
+        print(f"wrote {path}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=1))
+        print(f"wrote {args.json}")
+    return 0
+
+
+def run_bench(
+    config: QBMConfig,
+    seeds: Any,
+    solvers: list[str],
+    cg_tols: list[float],
+    reference_steps: int | None = None,
+) -> dict[str, Any]:
+    """Measure every solver option on the given seeds; returns a JSON-ready dict."""
+    lattice = build_lattice(config.width, config.height, config.boundary)
+    info: dict[str, Any] = {"machine": machine_info(), "config": config.to_dict()}
+    if "woodbury" in solvers:
+        from qbm_env.elastic import woodbury
+
+        t0 = time.perf_counter()
+        woodbury.green_for(lattice, config)
+        info["green_seconds"] = time.perf_counter() - t0
+        info["green_built"] = bool(woodbury.LAST_BUILD.get("built"))
+        info["green_bytes"] = woodbury.green_cache_bytes(lattice, config)
+    options: list[tuple[str, str, QBMConfig]] = []
+    for s in solvers:
+        if s == "cg":
+            options += [
+                ("cg", f"cg_tol={t:g}", config.replace(solver="cg", cg_tol=t)) for t in cg_tols
+            ]
+        else:
+            options.append((s, "-", config.replace(solver=s)))
+    rows = {(name, knob): Row(name, knob) for name, knob, _ in options}
+    for seed in seeds:
+        ref = _reference_run(config, int(seed), reference_steps)
+        rd = rows.get(("direct", "-"))
+        if rd is not None:
+            rd.seconds += ref.seconds
+            rd.steps += ref.n_steps
+            rd.runs += 1
+            rd.departures.append(None)
+        for name, knob, cfg in options:
+            if name == "direct":
+                continue
+            row = rows[(name, knob)]
+            seconds, order, stop = _timed_run(cfg, int(seed), _RUNAWAY * ref.n_steps + 10)
+            row.seconds += seconds
+            row.steps += len(order) - 1
+            row.runs += 1
+            row.stops.append(stop)
+            row.departures.append(_departure(ref.order, order, reference_steps is not None))
+            row.max_error = max(row.max_error, _replay_error(cfg, lattice, ref))
+    info["rows"] = [vars(r) | {"ms_per_step": r.ms_per_step} for r in rows.values()]
+    info["reference_steps"] = reference_steps
+    return info
+
+
+def _reference_run(config: QBMConfig, seed: int, cap: int | None) -> Reference:
+    cfg = config.replace(solver="direct", max_steps=cap if cap is not None else config.max_steps)
+    t0 = time.perf_counter()
+    sim = Simulation(cfg, seed=seed, track_interface_history=False)
+    interfaces, energies = [], []
+    while not sim.done:
+        bonds = sim.interface
+        interfaces.append(bonds)
+        energies.append(sim.bond_energy(bonds))
+        sim.step()
+    seconds = time.perf_counter() - t0
+    return Reference(seed, list(sim.order), interfaces, energies, seconds, sim.n_steps)
+
+
+def _timed_run(cfg: QBMConfig, seed: int, runaway: int) -> tuple[float, list[int], str]:
+    cfg = cfg.replace(max_steps=runaway if cfg.max_steps is None else min(cfg.max_steps, runaway))
+    t0 = time.perf_counter()
+    sim = Simulation(cfg, seed=seed, track_interface_history=False).run()
+    return time.perf_counter() - t0, list(sim.order), str(sim.stop_reason)
+
+
+def _departure(ref: list[int], other: list[int], capped: bool) -> int | None:
+    """First step (1-based, seed excluded) where ``other`` breaks a different bond."""
+    n = min(len(ref), len(other))
+    for k in range(1, n):
+        if ref[k] != other[k]:
+            return k
+    if len(other) < len(ref) or (len(other) > len(ref) and not capped):
+        return n
+    return None
+
+
+def _replay_error(cfg: QBMConfig, lattice: Any, ref: Reference) -> float:
+    solver = make_solver(lattice, cfg)
+    solver.on_break(lattice.seed_bond)
+    worst = 0.0
+    for k, (bonds, v_ref) in enumerate(zip(ref.interfaces, ref.energies, strict=True)):
+        if k:
+            solver.on_break(ref.order[k])
+        scale = float(v_ref.max()) if len(v_ref) else 0.0
+        if scale > 0:
+            worst = max(worst, float(np.abs(solver.bond_energy(bonds) - v_ref).max()) / scale)
+    return worst
+
+
+def format_result(result: dict[str, Any]) -> str:
+    """The benchmark table as Markdown, with the machine and cache lines."""
+    rows = result["rows"]
+    direct = next((r for r in rows if r["solver"] == "direct"), None)
+    cfg = result["config"]
+    capped = result.get("reference_steps")
+    lines = [
+        f"qbm bench: {cfg['width']}x{cfg['height']} {cfg['boundary']}, beta={cfg['beta']:g}, "
+        f"eta={cfg['eta']:g}, a={cfg['a']:g}; machine: {result['machine']['summary']}",
+    ]
+    if "green_seconds" in result:
+        verb = "built" if result["green_built"] else "loaded"
+        lines.append(
+            f"woodbury Green's function {verb} in {result['green_seconds']:.2f} s "
+            f"({result['green_bytes'] / 2**20:.1f} MiB on disk)"
+        )
+    if capped:
+        lines.append(
+            f"direct capped at {capped} steps; errors and departures checked on those steps"
+        )
+    lines += [
+        "",
+        "| solver | knob | ms/step | speed-up vs direct | max rel. energy error | departs at step |"
+        " steps/run |",
+        "|---|---|---:|---:|---:|---|---:|",
+    ]
+    for r in rows:
+        speed = (
+            f"{direct['ms_per_step'] / r['ms_per_step']:.0f}x"
+            if direct and r["ms_per_step"] > 0
+            else "-"
+        )
+        dep = r["departures"]
+        if all(d is None for d in dep):
+            dep_s = "never"
+        else:
+            dep_s = ", ".join("never" if d is None else str(d) for d in dep)
+        err = "0 (reference)" if r["solver"] == "direct" else f"{r['max_error']:.1e}"
+        lines.append(
+            f"| {r['solver']} | {r['knob']} | {r['ms_per_step']:.2f} | {speed} | {err} | {dep_s} |"
+            f" {r['steps'] / max(1, r['runs']):.0f} |"
+        )
+    return "\n".join(lines)
+
+
+def save_plot(result: dict[str, Any], path: Path) -> Path:
+    """Save the error-against-time-per-step plot (log-log) as a PNG."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError as exc:
+        raise ImportError("the bench plot needs matplotlib: pip install 'qbm_env[plot]'") from exc
+    floor = 1e-17
+    fig, ax = plt.subplots(figsize=(6, 4.2))
+    rows = result["rows"]
+    cg = [r for r in rows if r["solver"] == "cg"]
+    if cg:
+        ax.plot(
+            [r["ms_per_step"] for r in cg],
+            [max(r["max_error"], floor) for r in cg],
+            "o-",
+            label="cg (cg_tol)",
+        )
+        for r in cg:
+            ax.annotate(
+                r["knob"].split("=")[1],
+                (r["ms_per_step"], max(r["max_error"], floor)),
+                textcoords="offset points",
+                xytext=(4, 4),
+                fontsize=7,
+            )
+    for r, marker in ((r, "s" if r["solver"] == "woodbury" else "D") for r in rows):
+        if r["solver"] == "cg":
+            continue
+        err = floor if r["solver"] == "direct" else max(r["max_error"], floor)
+        ax.plot([r["ms_per_step"]], [err], marker, label=r["solver"])
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("time per step (ms)")
+    ax.set_ylabel("largest relative bond-energy error")
+    cfg = result["config"]
+    ax.set_title(
+        f"{cfg['width']}x{cfg['height']} {cfg['boundary']}, beta={cfg['beta']:g}, "
+        f"eta={cfg['eta']:g} (direct at {floor:g}: exact by definition)",
+        fontsize=8,
+    )
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def machine_info() -> dict[str, Any]:
+    """CPU count, platform, library versions and the load average (where available)."""
+    import scipy
+
+    try:
+        load = os.getloadavg()
+    except OSError:
+        load = (float("nan"),) * 3
+    summary = (
+        f"{os.cpu_count()}-core {platform.machine()}, {platform.system()}, "
+        f"Python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}, "
+        f"load average {load[0]:.2f}"
+    )
+    return {"summary": summary, "cpus": os.cpu_count(), "load": list(load), "argv": sys.argv}

@@ -1,0 +1,267 @@
+"""The fast exact (Woodbury) solver and the approximate cg solver against the direct reference."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from qbm_env.config import QBMConfig
+from qbm_env.dynamics import Simulation
+from qbm_env.elastic import CGSolver, DirectSolver, WoodburySolver, make_solver
+from qbm_env.elastic import woodbury as wb
+from qbm_env.lattice import build_lattice
+
+TOL = 1e-9  # the issue's bound on max |V - V_direct| / max V_direct at every step
+
+
+@pytest.fixture(autouse=True)
+def _private_cache(tmp_path_factory, monkeypatch):
+    folder = tmp_path_factory.getbasetemp() / "qbm-cache-fast"
+    monkeypatch.setenv("QBM_CACHE_DIR", str(folder))
+
+
+def lockstep(config: QBMConfig, seed: int) -> tuple[Simulation, Simulation, float]:
+    """Run direct and woodbury side by side; check bond-for-bond identity and energies."""
+    ref = Simulation(config.replace(solver="direct"), seed=seed)
+    fast = Simulation(config.replace(solver="woodbury"), seed=seed)
+    assert isinstance(fast.solver, WoodburySolver)
+    worst = 0.0
+    while not ref.done:
+        bonds = ref.interface
+        np.testing.assert_array_equal(bonds, fast.interface)
+        v_ref = ref.bond_energy(bonds)
+        v = fast.bond_energy(bonds)
+        assert np.all(np.isfinite(v)) and np.all(v >= 0)
+        scale = v_ref.max()
+        if scale > 0:
+            worst = max(worst, float(np.abs(v - v_ref).max() / scale))
+        e_ref, e = ref.elastic_energy(), fast.elastic_energy()
+        assert abs(e - e_ref) <= TOL * e_ref + 1e-13 * fast.solver.energy0
+        assert ref.step() == fast.step(), f"sequences depart at step {ref.n_steps}"
+    assert fast.done and fast.stop_reason == ref.stop_reason
+    assert fast.order == ref.order
+    return ref, fast, worst
+
+
+SIZES = {
+    "periodic": [(12, 12), (20, 16), (32, 32)],
+    "free": [(12, 11), (20, 16), (32, 32)],
+}
+
+
+@pytest.mark.parametrize("boundary", ["periodic", "free"])
+@pytest.mark.parametrize("beta", [0.0, 0.5, 5.0])
+@pytest.mark.parametrize("eta", [0.5, 1.0, 3.0])
+def test_same_break_sequence_as_direct(boundary, beta, eta):
+    """54 realizations (18 parameter sets x 3 sizes/seeds), each to breakdown."""
+    for k, (w, h) in enumerate(SIZES[boundary]):
+        seed = 1000 * k + int(10 * beta) + int(10 * eta)
+        cfg = QBMConfig(width=w, height=h, boundary=boundary, beta=beta, eta=eta)
+        ref, _, worst = lockstep(cfg, seed)
+        assert worst <= TOL, (w, h, seed, worst)
+        assert ref.stop_reason in ("unloaded", "disconnected")
+
+
+def test_affine_grips_closed_form():
+    cfg = QBMConfig(width=12, height=10, grips="affine", alpha=1.3, beta=0.4)
+    lat = build_lattice(12, 10, "periodic")
+    solver = WoodburySolver(lat, cfg)
+    e = cfg.strain / (cfg.width - 1)
+    horizontal = lat.bond_slot[:, 0][lat.bond_slot[:, 0] >= 0]
+    diagonal = np.setdiff1d(np.arange(lat.n_bonds), horizontal)
+    np.testing.assert_allclose(solver.bond_energy(horizontal), cfg.alpha * e**2, rtol=1e-12)
+    np.testing.assert_allclose(
+        solver.bond_energy(diagonal), (cfg.alpha / 16 + 3 * cfg.beta / 16) * e**2, rtol=1e-12
+    )
+
+
+def _compare_all(lat, cfg, broken, tol=TOL, green=None):
+    ref = DirectSolver(lat, cfg)
+    fast = WoodburySolver(lat, cfg, green=green)
+    for b in broken:
+        ref.on_break(int(b))
+        fast.on_break(int(b))
+    bonds = np.arange(lat.n_bonds)
+    v_ref, v = ref.bond_energy(bonds), fast.bond_energy(bonds)
+    assert np.all(np.isfinite(v)) and np.all(v >= 0)
+    v0 = WoodburySolver(lat, cfg, green=green).bond_energy(bonds).max()
+    scale = max(v_ref.max(), 1e-12 * v0)
+    assert np.abs(v - v_ref).max() <= tol * scale
+    # E = E0 - w.d0/2 is exact to round-off of the intact energy E0
+    e_ref = ref.elastic_energy()
+    assert abs(fast.elastic_energy() - e_ref) <= tol * e_ref + 1e-13 * fast.energy0
+    return ref, fast, v
+
+
+@pytest.mark.parametrize("beta", [0.0, 0.5])
+@pytest.mark.parametrize("boundary", ["periodic", "free"])
+def test_loose_node_and_loose_piece(beta, boundary):
+    """Cut a node, then a hexagon of 7 nodes, off both grips: zero modes are dropped."""
+    lat = build_lattice(10, 10, boundary)
+    cfg = QBMConfig(width=10, height=10, boundary=boundary, beta=beta)
+    node = 4 * 10 + 5
+    around = lat.node_bonds.indices[lat.node_bonds.indptr[node] : lat.node_bonds.indptr[node + 1]]
+    _, fast, v = _compare_all(lat, cfg, around)
+    assert fast.n_dropped >= 2
+    # a hexagon: the node and its 6 neighbours, cut along its rim
+    hexagon = np.unique(lat.bonds[around].ravel())
+    inside = np.isin(lat.bonds[:, 0], hexagon) ^ np.isin(lat.bonds[:, 1], hexagon)
+    cut = np.flatnonzero(inside)
+    _, fast, v = _compare_all(lat, cfg, cut)
+    interior = np.flatnonzero(np.isin(lat.bonds[:, 0], hexagon) & np.isin(lat.bonds[:, 1], hexagon))
+    assert np.all(v[interior] < cfg.zero_energy)
+    assert fast.n_dropped >= 2
+
+
+def test_beta0_dangling_node_mechanism():
+    """beta = 0: a node held by one spring is a floppy mechanism (a zero pivot)."""
+    lat = build_lattice(10, 10, "periodic")
+    cfg = QBMConfig(width=10, height=10, beta=0.0)
+    node = 4 * 10 + 5
+    around = lat.node_bonds.indices[lat.node_bonds.indptr[node] : lat.node_bonds.indptr[node + 1]]
+    _, fast, v = _compare_all(lat, cfg, around[:-1])
+    assert fast.n_dropped == 1
+    assert v[around[-1]] < cfg.zero_energy
+
+
+def test_small_beta_keeps_genuine_small_pivots():
+    """beta/alpha = 1e-8: pivots of order beta/alpha are genuine and must not be dropped."""
+    for seed in range(3):
+        cfg = QBMConfig(width=16, height=16, beta=1e-8)
+        ref = Simulation(cfg.replace(solver="direct"), seed=seed).run()
+        fast = Simulation(cfg.replace(solver="woodbury"), seed=seed).run()
+        assert fast.order == ref.order
+        assert fast.solver.min_kept_pivot < 1e-6
+        # no genuine pivot was dropped: every dropped one was round-off
+        assert fast.solver.max_dropped_pivot <= wb.PIVOT_TOL
+        assert fast.solver.n_dropped == 0 or fast.solver.max_dropped_pivot < 1e-13
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    width=st.integers(4, 9),
+    half_height=st.integers(1, 4),
+    boundary=st.sampled_from(["periodic", "free"]),
+    alpha=st.floats(0.1, 10.0),
+    ratio=st.sampled_from([0.0, 1e-3, 0.5, 5.0, 50.0]),
+    fraction=st.floats(0.0, 0.9),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_random_broken_sets_match_direct(
+    width, half_height, boundary, alpha, ratio, fraction, seed
+):
+    """Any set of broken bonds (loose pieces, mechanisms galore): never NaN, always exact."""
+    height = 2 * half_height
+    lat = build_lattice(width, height, boundary)
+    cfg = QBMConfig(width=width, height=height, boundary=boundary, alpha=alpha, beta=alpha * ratio)
+    rng = np.random.default_rng(seed)
+    breakable = np.flatnonzero(lat.breakable)
+    broken = rng.permutation(breakable)[: int(fraction * len(breakable))]
+    green = wb.FactorGreen(lat, cfg.alpha, cfg.beta) if seed % 2 else None
+    _compare_all(lat, cfg, broken, green=green)
+
+
+def test_factor_green_equals_periodic_table():
+    lat = build_lattice(8, 6, "periodic")
+    cfg = QBMConfig(width=8, height=6)
+    table = wb.green_for(lat, cfg)
+    assert isinstance(table, wb.PeriodicGreen)
+    factor = wb.FactorGreen(lat, cfg.alpha, cfg.beta)
+    p, q = np.meshgrid(np.arange(lat.n_nodes), np.arange(lat.n_nodes), indexing="ij")
+    a, b = table.pairs(p.ravel(), q.ravel()), factor.pairs(p.ravel(), q.ravel())
+    np.testing.assert_allclose(a, b, rtol=0, atol=1e-13 * np.abs(b).max())
+    # symmetric: G(p, q) = G(q, p)^T
+    np.testing.assert_allclose(a, table.pairs(q.ravel(), p.ravel()).transpose(0, 2, 1), atol=1e-14)
+
+
+def test_column_store_reset_keeps_exactness(monkeypatch):
+    monkeypatch.setattr(wb, "COLUMN_STORE_MAX_BYTES", 1)
+    cfg = QBMConfig(width=14, height=12, boundary="free")
+    lat = build_lattice(14, 12, "free")
+    green = wb.FactorGreen(lat, cfg.alpha, cfg.beta)
+    ref = Simulation(cfg.replace(solver="direct"), seed=3)
+    fast = Simulation(cfg, seed=3, solver=WoodburySolver(lat, cfg, green=green))
+    while not ref.done:
+        np.testing.assert_allclose(
+            fast.bond_energy(), ref.bond_energy(), rtol=0, atol=TOL * ref.bond_energy().max()
+        )
+        assert ref.step() == fast.step()
+    assert fast.order == ref.order
+
+
+def test_large_periodic_falls_back_to_factorisation(monkeypatch):
+    monkeypatch.setattr(wb, "TABLE_MAX_BYTES", 0)
+    cfg = QBMConfig(width=12, height=12, solver="woodbury", cache_dir=None)
+    lat = build_lattice(12, 12, "periodic")
+    assert not wb.uses_table(lat)
+    solver = WoodburySolver(lat, cfg, green=wb.FactorGreen(lat, cfg.alpha, cfg.beta))
+    ref = DirectSolver(lat, cfg)
+    for s in (solver, ref):
+        s.on_break(lat.seed_bond)
+    b = np.arange(lat.n_bonds)
+    np.testing.assert_allclose(solver.bond_energy(b), ref.bond_energy(b), atol=1e-14)
+
+
+def test_make_solver_names():
+    lat = build_lattice(8, 8, "periodic")
+    for name, cls in [
+        ("auto", WoodburySolver),
+        ("woodbury", WoodburySolver),
+        ("direct", DirectSolver),
+        ("cg", CGSolver),
+    ]:
+        assert type(make_solver(lat, QBMConfig(width=8, height=8, solver=name))) is cls
+    sim = Simulation(QBMConfig(width=8, height=8), seed=0)
+    assert isinstance(sim.solver, WoodburySolver)
+
+
+def test_cache_dir_option_is_used(tmp_path):
+    cfg = QBMConfig(width=10, height=8, cache_dir=str(tmp_path / "mine"))
+    lat = build_lattice(10, 8, "periodic")
+    WoodburySolver(lat, cfg)
+    assert list((tmp_path / "mine").glob("green-periodic-10x8-*.npy"))
+
+
+@pytest.mark.parametrize("beta", [0.0, 0.5])
+def test_cg_error_falls_with_tolerance(beta):
+    cfg = QBMConfig(width=12, height=12, beta=beta)
+    lat = build_lattice(12, 12, "periodic")
+    sim = Simulation(cfg.replace(solver="direct"), seed=1)
+    for _ in range(15):
+        sim.step()
+    errors = []
+    for tol in (1e-2, 1e-6, 1e-12):
+        cg = CGSolver(lat, cfg.replace(solver="cg", cg_tol=tol))
+        for b in sim.order:
+            cg.on_break(b)
+        bonds = np.arange(lat.n_bonds)
+        v_ref, v = sim.solver.bond_energy(bonds), cg.bond_energy(bonds)
+        assert np.all(np.isfinite(v))
+        errors.append(np.abs(v - v_ref).max() / v_ref.max())
+    assert errors[2] < 1e-8
+    assert errors[2] < errors[1] < errors[0]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("eta", "beta", "mean", "sem", "digits"),
+    [
+        (0.5, 0.5, 694, 30, 0),
+        (1.0, 0.5, 314.8, 6.4, 1),
+        (2.0, 0.5, 186.9, 2.3, 1),
+        (3.0, 0.5, 160.5, 1.5, 1),
+        (1.0, 5.0, 324, 10, 0),
+        (1.0, 0.0, 318.5, 11.8, 1),
+    ],
+)
+def test_model_references_64(eta, beta, mean, sem, digits):
+    """MODEL.md §6 at 64x64 with the fast solver: seeds 0-19, broken bonds at breakdown."""
+    cfg = QBMConfig(width=64, height=64, eta=eta, beta=beta)
+    sims = [Simulation(cfg, seed=s).run() for s in range(20)]
+    n = np.array([s.n_broken for s in sims], dtype=float)
+    assert round(n.mean(), digits) == mean
+    assert round(n.std(ddof=1) / np.sqrt(len(n)), digits) == sem
+    expected = "unloaded" if beta == 0 else "disconnected"
+    assert all(s.stop_reason == expected for s in sims)
