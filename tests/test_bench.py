@@ -1,0 +1,52 @@
+"""``qbm bench``: the table, the departure detection and the plot, on a small lattice."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from qbm_env import bench
+from qbm_env.cli import main
+from qbm_env.config import QBMConfig
+
+
+@pytest.fixture(autouse=True)
+def _private_cache(tmp_path_factory, monkeypatch):
+    monkeypatch.setenv("QBM_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "qbm-cache-bench"))
+
+
+def test_bench_command_prints_table_and_saves_plot(tmp_path, capsys):
+    pytest.importorskip("matplotlib")
+    png, out_json = tmp_path / "bench.png", tmp_path / "bench.json"
+    argv = ["bench", "--width", "10", "--height", "10", "--seeds", "2", "--cg-tols", "1e-2,1e-10"]
+    argv += ["--plot", str(png), "--json", str(out_json)]
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    assert "| direct |" in text and "| woodbury |" in text and "cg_tol=0.01" in text
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    rows = {(r["solver"], r["knob"]): r for r in json.loads(out_json.read_text())["rows"]}
+    fast = rows[("woodbury", "-")]
+    assert fast["max_error"] <= 1e-9 and fast["departures"] == [None, None]
+    loose, tight = rows[("cg", "cg_tol=0.01")], rows[("cg", "cg_tol=1e-10")]
+    assert tight["max_error"] < loose["max_error"]
+    assert all(r["ms_per_step"] > 0 and r["runs"] == 2 for r in rows.values())
+
+
+def test_reference_cap_and_departure():
+    cfg = QBMConfig(width=10, height=10)
+    result = bench.run_bench(cfg, [0], ["direct", "woodbury", "cg"], [0.5], reference_steps=5)
+    rows = {(r["solver"], r["knob"]): r for r in result["rows"]}
+    assert rows[("direct", "-")]["steps"] == 5
+    assert rows[("woodbury", "-")]["departures"] == [None]
+    # the other solvers still run to breakdown
+    assert rows[("woodbury", "-")]["steps"] > 5
+    assert bench._departure([1, 2, 3, 4], [1, 2, 5, 4], capped=False) == 2
+    assert bench._departure([1, 2, 3], [1, 2, 3, 9], capped=True) is None
+    assert bench._departure([1, 2, 3], [1, 2], capped=False) == 2
+
+
+def test_bad_options_exit_2(capsys):
+    assert main(["bench", "--width", "8", "--height", "8", "--solvers", "nope"]) == 2
+    assert "nope" in capsys.readouterr().err
+    assert main(["bench", "--width", "8", "--height", "8", "--cg-tols", "2"]) == 2
