@@ -305,6 +305,8 @@ def test_mean_and_standard_error_by_hand():
     assert format_pm(314.8, 6.4) == "314.8 ± 6.4"
     assert format_pm(1.34123, 0.01234) == "1.341 ± 0.012"
     assert format_pm(694.2, 30.1) == "694 ± 30"
+    assert format_pm(186.85, 2.309) == "186.9 ± 2.3"  # halves up, as MODEL.md §6 rounds
+    assert format_pm(0.00123456, 0.0000456) == "0.001235 ± 0.000046"
     assert format_pm(2.0, float("nan")) == "2"
 
 
@@ -331,6 +333,35 @@ def test_summary_table_and_error_against_cpu():
     assert se[0] == pytest.approx(np.std([100, 110], ddof=1) / math.sqrt(2))
     with pytest.raises(ValueError, match="twice"):
         summarize(lines + lines[:1])
+
+
+def test_pooled_estimates_by_hand():
+    params = {"width": 16, "height": 16, "eta": 0.0}
+    edges = np.linspace(0.0, 1.0, 11).tolist()
+    lines = []
+    for seed, c in enumerate([2, 4, 6, 8]):
+        ln = _line(params, seed, 100)
+        accepted = [10, 10, 10, c] + [0] * 6
+        ell = [2, 4, 8, 16, 32, 64]
+        ln["measurements"].update(
+            acceptance_edges=edges,
+            acceptance_accepted=accepted,
+            acceptance_offered=[10] * 10,
+            acceptance_steps=99,
+            roughness_l=ell,
+            roughness_W2=[(seed + 1) * v**1.4 for v in ell],
+        )
+        lines.append(ln)
+    (point,) = summarize(lines)
+    assert "acceptance_steps" not in point.estimates
+    step = point.estimates["acceptance_step"]
+    # summed a = 20/40 = 1/2 in the bin centred at 0.35: the profile falls through 1/2 there
+    assert step.mean == pytest.approx(0.35) and step.n == 4
+    # leave-one-out steps, by hand: a = 18/30, 16/30 in that bin; 14/30, 12/30 (below 1/2)
+    loo = np.array([0.35 + 0.1 / 6, 0.35 + 0.1 / 16, 0.25 + 0.09375, 0.25 + 0.5 / 0.6 * 0.1])
+    assert step.se == pytest.approx(math.sqrt(3 / 4 * np.sum((loo - loo.mean()) ** 2)))
+    chi = point.estimates["chi_ensemble"]
+    assert chi.mean == pytest.approx(0.7) and chi.se == pytest.approx(0.0, abs=1e-12)
 
 
 # ------------------------------------------------------------------ command line
@@ -364,13 +395,71 @@ def test_cli_runs_a_grid_and_writes_tables_and_plots(tmp_path, capsys):
     eta1 = [ln["n_broken"] for ln in lines if ln["params"]["eta"] == 1.0]
     assert float(rows[0]["n_broken_mean"]) == pytest.approx(np.mean(eta1))
     pngs = sorted((out / "plots").glob("*.png"))
-    assert {"error_vs_cpu.png", "n_broken_vs_eta.png"} <= {p.name for p in pngs}
+    names = {p.name for p in pngs}
+    assert {
+        "error_vs_cpu.png",
+        "n_broken_vs_eta.png",
+        "D_f_vs_eta.png",
+        "box_counting.png",
+    } <= names
     assert any(p.name.startswith("crack_") for p in pngs)
     assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs)
     # a second call resumes: nothing left to run, the summary is rewritten
     assert qbm_main(argv) == 0
     assert "0 realizations run" in capsys.readouterr().out
     assert len(read_lines(out / RESULTS_NAME)) == 6
+
+
+def test_cli_roughness_and_acceptance_studies_small(tmp_path, capsys):
+    pytest.importorskip("matplotlib")
+    rough, acc = tmp_path / "rough", tmp_path / "acc"
+    base = ["--n", "3", "--workers", "1", "--quiet"]
+    assert (
+        qbm_main(
+            [
+                "experiment",
+                "roughness",
+                "--sizes",
+                "16",
+                "--eta",
+                "1",
+                "3",
+                "--out",
+                str(rough),
+                *base,
+            ]
+        )
+        == 0
+    )
+    assert (
+        qbm_main(
+            [
+                "experiment",
+                "acceptance",
+                "--sizes",
+                "24",
+                "--eta",
+                "0",
+                "1",
+                "--max-steps",
+                "40",
+                "--out",
+                str(acc),
+                *base,
+            ]
+        )
+        == 0
+    )
+    capsys.readouterr()
+    md = (rough / "summary.md").read_text()
+    assert "| eta | N | CPU time (s) | stop | n_broken | chemical_length | D_C | chi |" in md
+    assert "chi_ensemble" in md and (rough / "plots" / "roughness.png").exists()
+    lines = read_lines(acc / RESULTS_NAME)
+    assert {ln["stop_reason"] for ln in lines} == {"max_steps"}
+    assert {ln["n_broken"] for ln in lines} == {41}
+    assert all(sum(ln["measurements"]["acceptance_accepted"]) == 40 for ln in lines)
+    assert "acceptance_step" in (acc / "summary.md").read_text()
+    assert (acc / "plots" / "acceptance.png").exists()
 
 
 @pytest.mark.parametrize(

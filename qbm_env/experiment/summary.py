@@ -10,6 +10,7 @@ standard error of each estimate shrinks with the CPU time spent on them.
 from __future__ import annotations
 
 import csv
+import decimal
 import io
 import math
 from collections import Counter
@@ -97,7 +98,14 @@ def format_pm(mean: float, se: float) -> str:
     if not math.isfinite(se) or se <= 0:
         return f"{mean:.4g}"
     decimals = max(0, 1 - math.floor(math.log10(se)))
-    return f"{mean:.{decimals}f} ± {se:.{decimals}f}"
+    return f"{_round_half_up(mean, decimals)} ± {_round_half_up(se, decimals)}"
+
+
+def _round_half_up(value: float, decimals: int) -> str:
+    """``value`` to ``decimals`` places, halves rounded away from zero on its shortest
+    decimal form (so 186.85 gives 186.9, as a reader rounds, not 186.8 as binary does)."""
+    quantum = decimal.Decimal(1).scaleb(-decimals)
+    return str(decimal.Decimal(repr(value)).quantize(quantum, rounding=decimal.ROUND_HALF_UP))
 
 
 def scalar_names(lines: Sequence[Mapping[str, Any]]) -> list[str]:
