@@ -6,6 +6,8 @@ import json
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from qbm_env.lattice import SQRT3_2, build_lattice
 from qbm_env.measure import (
@@ -450,3 +452,33 @@ def test_acceptance_helpers():
     assert acceptance_step(edges, [1, 1, 1, 1], [1, 1, 1, 1]) is None
     with pytest.raises(ValueError):
         bin_edges([0.5, 0.2])
+
+
+# --------------------------------------------------------------------------- properties
+@settings(max_examples=40, deadline=None)
+@given(
+    width=st.integers(3, 12),
+    half_height=st.integers(2, 6),
+    boundary=st.sampled_from(["free", "periodic"]),
+    density=st.floats(0.0, 1.0),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_measures_are_finite_and_consistent_on_random_cracks(
+    width, half_height, boundary, density, seed
+):
+    lat = build_lattice(width, 2 * half_height, boundary)
+    rng = np.random.default_rng(seed)
+    crack = np.flatnonzero(rng.random(lat.n_bonds) < density)
+    m = measure_crack(record_of(lat, crack), METRICS[:-2])
+    json.dumps(m, allow_nan=False)
+    bb = backbone(lat, crack)
+    assert set(bb) <= set(crack) and m["backbone_size"] == len(bb)
+    cp = chemical_path(lat, crack)
+    if cp is None:
+        assert len(bb) == 0 and m["chemical_length"] is None
+    else:
+        assert set(cp.bonds) <= set(bb)
+        assert cp.length >= (lat.height if boundary == "periodic" else lat.height - 1)
+        assert np.ptp(cp.coords[:, 1]) >= (lat.height - (boundary == "free")) * SQRT3_2 - 1e-9
+        steps = np.linalg.norm(np.diff(cp.coords, axis=0), axis=1)
+        assert np.allclose(steps, 1.0)  # drawn in one piece, every bond at unit length

@@ -12,6 +12,7 @@ biconnected components (blocks), the tool behind the backbone.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -90,7 +91,7 @@ class CrackGraph:
         """Crack nodes (touched by a broken bond), increasing."""
         return np.unique(self.ends)
 
-    @property
+    @functools.cached_property
     def coords(self) -> np.ndarray:
         """Unwrapped coordinates of every lattice node, shape (n_nodes, 2)."""
         return self.lattice.node_pos + self.level[:, None] * period_shift(self.lattice)
