@@ -261,7 +261,9 @@ def test_model_references_64(eta, beta, mean, sem, digits):
     cfg = QBMConfig(width=64, height=64, eta=eta, beta=beta)
     sims = [Simulation(cfg, seed=s).run() for s in range(20)]
     n = np.array([s.n_broken for s in sims], dtype=float)
-    assert round(n.mean(), digits) == mean
-    assert round(n.std(ddof=1) / np.sqrt(len(n)), digits) == sem
+    # to the printed digits (186.85 is printed as 186.9, so compare half a unit, not round())
+    half = 0.5 * 10.0**-digits + 1e-9
+    assert abs(n.mean() - mean) <= half
+    assert abs(n.std(ddof=1) / np.sqrt(len(n)) - sem) <= half
     expected = "unloaded" if beta == 0 else "disconnected"
     assert all(s.stop_reason == expected for s in sims)
