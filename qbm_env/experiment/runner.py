@@ -100,11 +100,18 @@ class Task:
 def run_task(task: Task) -> dict[str, Any]:
     """Run one realization to its stop, measure it, and return its results-file line."""
     from qbm_env.dynamics import Simulation
+    from qbm_env.elastic import make_solver
+    from qbm_env.lattice import build_lattice
 
     clock = time.thread_time if task.clock == "thread" else time.process_time
     config = QBMConfig.from_dict(task.config)
     wall0, cpu0 = time.perf_counter(), clock()
-    sim = Simulation(config, seed=task.seed)
+    # The solver is built first so that its set-up (for the fast solver, loading or, once
+    # per lattice, computing the disk cache) is timed apart from the dynamics.
+    lattice = build_lattice(config.width, config.height, config.boundary)
+    solver = make_solver(lattice, config) if config.eta > 0 else None
+    cpu_setup = clock()
+    sim = Simulation(config, seed=task.seed, solver=solver)
     sim.run()
     cpu1 = clock()
     measurements = measure(sim, task.metrics, task.options)
@@ -120,6 +127,7 @@ def run_task(task: Task) -> dict[str, Any]:
         "stop_reason": sim.stop_reason,
         "measurements": jsonable(measurements),
         "cpu_time": cpu2 - cpu0,
+        "cpu_time_setup": cpu_setup - cpu0,
         "cpu_time_measure": cpu2 - cpu1,
         "wall_time": wall2 - wall0,
         "broken": [int(b) for b in sim.order],
