@@ -139,6 +139,10 @@ class SB3Policy(Policy):
         trained = meta.get("env_options", {})
         self.env_options = {k: trained[k] for k in ("observation", "capacity", "k") if k in trained}
         self._label = label or meta.get("label", self.algo)
+        import torch
+
+        # Small networks: one thread is faster than two competing with the simulation.
+        torch.set_num_threads(1)
         if self.algo == "maskable_ppo":
             from sb3_contrib import MaskablePPO
 

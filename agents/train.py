@@ -64,21 +64,26 @@ def train(
     k: int = 8,
     checkpoints: int = 4,
     verbose: int = 0,
+    torch_threads: int = 1,
 ) -> Path:
     """Train a policy and save it; returns the path of ``model.zip``.
 
     ``observation`` defaults to ``"interface"`` for MaskablePPO and ``"candidates"`` for PPO.
     The ``n_envs`` training envs start from realizations ``seed, seed + 1, ...`` and then
-    draw the next realizations from their own generators.
+    draw the next realizations from their own generators. ``torch_threads`` sets torch's
+    intra-op threads: the networks are small, and on a 2-core machine a second thread that
+    competes with the simulation slows each layer down by an order of magnitude.
     """
     if algo not in ALGOS:
         raise ValueError(f"algo={algo!r}: must be one of {list(ALGOS)}")
     if vec not in ("dummy", "subproc"):
         raise ValueError(f"vec={vec!r}: must be 'dummy' or 'subproc'")
+    import torch
     from stable_baselines3.common.callbacks import CheckpointCallback
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
+    torch.set_num_threads(torch_threads)
     observation = observation or ("interface" if algo == "maskable_ppo" else "candidates")
     run = Path(run_dir)
     (run / "monitor").mkdir(parents=True, exist_ok=True)
@@ -121,10 +126,13 @@ def train(
     model.set_logger(configure(str(run), ["csv"] + (["stdout"] if verbose else [])))
     save_freq = max(1, timesteps // (max(1, checkpoints) * n_envs))
     callback = CheckpointCallback(save_freq, str(run / "checkpoints"), name_prefix="model")
-    model.learn(total_timesteps=timesteps, callback=callback)
+    try:
+        model.learn(total_timesteps=timesteps, callback=callback)
+    finally:
+        model.logger.close()
+        venv.close()
     path = run / "model.zip"
     model.save(path)
-    venv.close()
     meta = {
         "algo": algo,
         "label": f"{algo}:{observation}",
@@ -187,6 +195,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--k", type=int, default=8, help="candidates of the compact kind [8]")
     parser.add_argument("--eval-seeds", default="1000-1009", help="evaluation seeds [1000-1009]")
     parser.add_argument("--jobs", type=int, default=1, help="evaluation worker processes [1]")
+    parser.add_argument("--torch-threads", type=int, default=1, help="torch threads [1]")
     parser.add_argument("--verbose", type=int, default=0)
     add_model_options(parser)
     args = parser.parse_args(argv)
@@ -211,6 +220,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             capacity=args.capacity,
             k=args.k,
             verbose=args.verbose,
+            torch_threads=args.torch_threads,
         )
         rows = evaluate(path, config, parse_seeds(args.eval_seeds), jobs=args.jobs)
     except ValueError as exc:

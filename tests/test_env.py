@@ -43,6 +43,11 @@ def run_extremal(env, seed):
             return total, obs, info, steps
 
 
+def env_warnings(caught):
+    """Warnings the checkers raised, less ResourceWarnings of other tests' garbage."""
+    return [str(w.message) for w in caught if not issubclass(w.category, ResourceWarning)]
+
+
 def assert_obs_equal(a, b):
     if isinstance(a, dict):
         assert a.keys() == b.keys()
@@ -92,7 +97,7 @@ def test_gymnasium_check_env_without_warnings(kind):
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         gym_check_env(env.unwrapped)
-    assert [str(w.message) for w in caught] == []
+    assert env_warnings(caught) == []
 
 
 @pytest.mark.parametrize("kind", ["interface", "candidates"])
@@ -100,19 +105,19 @@ def test_sb3_check_env_without_warnings(kind):
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         sb3_check_env(make(observation=kind))
-    assert [str(w.message) for w in caught] == []
+    assert env_warnings(caught) == []
 
 
 def test_sb3_check_env_image_warns_only_about_small_resolution():
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         sb3_check_env(make(observation="image"))
-    messages = [str(w.message) for w in caught]
+    messages = env_warnings(caught)
     assert messages and all("minimal resolution" in m for m in messages)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         sb3_check_env(QBMEnv(width=36, height=36, observation="image"))
-    assert [str(w.message) for w in caught] == []
+    assert env_warnings(caught) == []
 
 
 # ----------------------------------------------------------------------- the core's dynamics

@@ -1,0 +1,175 @@
+"""Baseline policies, the comparison table, training and the env benchmark (agents/)."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from agents.bench_env import bench, table
+from agents.compare import compare, main, mean_se, parse_seeds, summarise
+from agents.policies import (
+    ExtremalPolicy,
+    LargestFieldPolicy,
+    RandomPolicy,
+    SmallestThresholdPolicy,
+    ThermalPolicy,
+    make_policy,
+)
+from agents.train import evaluate, train
+from qbm_env import QBMConfig, Simulation
+from qbm_env.envs.qbm import QBMEnv
+
+SMALL = QBMConfig(width=16, height=16)
+
+
+def episode(policy, seed, config=SMALL, **options):
+    env = QBMEnv.from_config(config, **options)
+    obs, _ = env.reset(seed=seed)
+    while True:
+        action = policy.act(obs, env)
+        assert env.action_masks()[action], "a baseline chose an invalid action"
+        obs, _, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            return env, info
+
+
+@pytest.mark.parametrize("kind", ["interface", "candidates", "image"])
+def test_extremal_policy_reproduces_qbm_run(kind):
+    env, _ = episode(ExtremalPolicy(), 4, observation=kind)
+    assert env.sim.order == Simulation(SMALL, seed=4).run().order
+
+
+def test_smallest_threshold_is_invasion_percolation():
+    config = SMALL.replace(eta=0.0)
+    env, _ = episode(SmallestThresholdPolicy(), 2, config)
+    assert env.sim.order == Simulation(config, seed=2).run().order
+
+
+def test_thermal_policy_tends_to_extremal_and_samples_exp_minus_log_y():
+    env, _ = episode(ThermalPolicy(1e-9), 5)
+    assert env.sim.order == Simulation(SMALL, seed=5).run().order
+    env = QBMEnv.from_config(SMALL)
+    env.reset(seed=5)
+    policy = ThermalPolicy(0.7, rng=np.random.default_rng(0))
+    actions, p = policy.probabilities(env)
+    logy = env.action_candidates().log_y
+    np.testing.assert_allclose(p, np.exp(-logy / 0.7) / np.exp(-logy / 0.7).sum(), rtol=1e-12)
+    draws = np.array([policy.act(None, env) for _ in range(4000)])
+    freq = np.array([(draws == a).mean() for a in actions])
+    assert np.abs(freq - p).max() < 0.05
+    with pytest.raises(ValueError, match="temperature"):
+        ThermalPolicy(0.0)
+
+
+def test_largest_field_breaks_the_most_loaded_bond():
+    env = QBMEnv.from_config(SMALL)
+    env.reset(seed=0)
+    action = LargestFieldPolicy().act(None, env)
+    bonds = env.sim.interface
+    V = env.sim.bond_energy(bonds)
+    _, _, _, _, info = env.step(action)
+    assert info["bond"] == bonds[np.argmax(V)]
+
+
+@pytest.mark.parametrize("spec", ["random", "largest_field", "smallest_threshold", "thermal:0.3"])
+def test_baselines_reach_breakdown_reproducibly(spec):
+    a, info = episode(make_policy(spec), 1)
+    b, _ = episode(make_policy(spec), 1)
+    assert a.sim.order == b.sim.order
+    assert info["stop_reason"] == "disconnected"
+
+
+def test_random_policy_uses_the_generator_passed_in():
+    a, _ = episode(RandomPolicy(np.random.default_rng(1)), 0)
+    b, _ = episode(RandomPolicy(np.random.default_rng(2)), 0)
+    assert a.sim.order != b.sim.order
+
+
+def test_make_policy_rejects_unknown_names():
+    with pytest.raises(ValueError, match="smallest_threshold"):
+        make_policy("greedy")
+    with pytest.raises(ValueError, match="thermal"):
+        make_policy("thermal:hot")
+
+
+def test_seeds_and_statistics():
+    assert parse_seeds("0-3,7") == [0, 1, 2, 3, 7]
+    m, se, n = mean_se([1.0, 2.0, 3.0, None, float("nan")])
+    assert (m, n) == (2.0, 3) and se == pytest.approx(1.0 / np.sqrt(3))
+
+
+def test_compare_command_writes_tables_and_figure(tmp_path, capsys):
+    out = tmp_path / "cmp"
+    code = main(
+        ["--policies", "extremal", "thermal:0.5", "--seeds", "0-1", "--width", "16",
+         "--height", "16", "--out", str(out)]
+    )  # fmt: skip
+    assert code == 0
+    printed = capsys.readouterr().out
+    assert "| extremal | 2 |" in printed and "bonds to breakdown" in printed
+    for name in ("compare.md", "compare.csv", "episodes.csv", "cracks.png"):
+        assert (out / name).stat().st_size > 0
+    with open(out / "compare.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["policy"] for r in rows] == ["extremal", "thermal:0.5"]
+    ref = [Simulation(SMALL, seed=s).run().n_broken for s in (0, 1)]
+    assert float(rows[0]["n_broken"]) == pytest.approx(np.mean(ref))
+    assert float(rows[0]["return"]) == 0.0
+    assert 1.0 < float(rows[0]["D_f"]) < 2.0
+    assert main(["--policies", "nobody", "--width", "16", "--height", "16"]) == 2
+
+
+def test_compare_in_worker_processes_gives_the_same_records():
+    one = compare(["extremal", "random"], SMALL, [3], jobs=1)
+    two = compare(["extremal", "random"], SMALL, [3], jobs=2)
+    assert [r["broken"] for r in one] == [r["broken"] for r in two]
+    rows = summarise(one)
+    assert [r["policy"] for r in rows] == ["extremal", "random"]
+
+
+@pytest.mark.slow
+def test_train_maskable_ppo_then_evaluate(tmp_path):
+    run = tmp_path / "mppo"
+    path = train(SMALL, run, algo="maskable_ppo", timesteps=256, n_steps=128, batch_size=64)
+    assert path.exists()
+    assert sorted(p.name for p in (run / "checkpoints").iterdir())
+    assert (run / "progress.csv").stat().st_size > 0
+    assert list((run / "monitor").glob("*.monitor.csv"))
+    meta = json.loads((run / "env_options.json").read_text())
+    assert meta["algo"] == "maskable_ppo" and meta["env_options"]["observation"] == "interface"
+    rows = evaluate(path, SMALL, [1000], baselines=("extremal",), figure=False)
+    names = [r["policy"] for r in rows]
+    assert names == ["extremal", "maskable_ppo:interface"]
+    assert rows[1]["n_broken"] >= 1 and rows[1]["return"] <= 0.0
+    assert "maskable_ppo:interface" in (run / "eval" / "compare.md").read_text()
+    # the saved policy only ever takes valid actions
+    policy = make_policy(f"sb3:{path}")
+    episode(policy, 1001, **policy.env_options)
+
+
+@pytest.mark.slow
+def test_train_plain_ppo_on_the_compact_kind(tmp_path):
+    run = tmp_path / "ppo"
+    path = train(SMALL, run, algo="ppo", timesteps=128, n_steps=64, batch_size=32, k=4)
+    meta = json.loads((run / "env_options.json").read_text())
+    assert meta["env_options"] == {
+        "observation": "candidates",
+        "reward": "regret",
+        "metrics": [],
+        "k": 4,
+    }
+    rows = evaluate(path, SMALL, [1000], baselines=(), figure=False)
+    assert rows[0]["policy"] == "ppo:candidates"
+
+
+def test_train_rejects_unknown_algorithms(tmp_path):
+    with pytest.raises(ValueError, match="maskable_ppo"):
+        train(SMALL, tmp_path, algo="dqn")
+
+
+def test_bench_env_table():
+    rows = bench([8], steps=10, repeats=1)
+    assert rows[0]["steps"] == 10 and rows[0]["env_steps_per_s"] > 0
+    assert rows[0]["core_steps_per_s"] > 0
+    assert "| 8x8 |" in table(rows)
