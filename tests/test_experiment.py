@@ -169,9 +169,29 @@ def test_dask_local_cluster_gives_the_serial_results(tmp_path):
         report = run_experiment(
             points, 3, tmp_path / "dask", scheduler=cluster.scheduler_address, progress=False
         )
+        argv = [
+            "experiment",
+            "grid",
+            "--sizes",
+            "16",
+            "--eta",
+            "1",
+            "2",
+            "--n",
+            "3",
+            "--scheduler",
+            cluster.scheduler_address,
+            "--out",
+            str(tmp_path / "cli"),
+            "--no-plots",
+            "--quiet",
+        ]
+        assert qbm_main(argv) == 0
     assert report.ran == 6 and not report.failed
     lines = read_lines(report.path)
-    _same_results(_reference(tmp_path, points, 3), _by_key(lines))
+    reference = _reference(tmp_path, points, 3)
+    _same_results(reference, _by_key(lines))
+    _same_results(reference, _by_key(read_lines(tmp_path / "cli" / RESULTS_NAME)))
     assert all(ln["cpu_time"] >= 0 for ln in lines)
 
 
@@ -469,6 +489,7 @@ def test_cli_roughness_and_acceptance_studies_small(tmp_path, capsys):
         (["--interface", "edge"], "interface"),
         (["--metrics", "colour"], "unknown metric"),
         (["--workers", "0"], "workers"),
+        (["--workers", "2", "--scheduler", "tcp://127.0.0.1:1"], "give one of them"),
     ],
 )
 def test_cli_bad_input_exits_2_naming_it(tmp_path, capsys, extra, message):

@@ -109,6 +109,10 @@ def run_from_args(args: argparse.Namespace) -> int:
     command = command_line(args)
     if args.workers is not None and args.workers < 1:
         raise QBMConfigError(f"workers={args.workers}: must be >= 1")
+    if args.workers is not None and args.scheduler is not None:
+        raise QBMConfigError(
+            "--workers sets local processes and --scheduler a Dask cluster: give one of them"
+        )
     fixed = {"solver": args.solver} if args.solver else {}
     points = study.points(**fixed)
     if study.metrics is not None:
