@@ -32,6 +32,7 @@ from qbm_env.experiment.summary import (
     error_against_cpu,
     format_pm,
     markdown_table,
+    mass_size_exponents,
     mean_se,
     summarize,
 )
@@ -353,6 +354,17 @@ def test_summary_table_and_error_against_cpu():
     assert se[0] == pytest.approx(np.std([100, 110], ddof=1) / math.sqrt(2))
     with pytest.raises(ValueError, match="twice"):
         summarize(lines + lines[:1])
+
+
+def test_mass_size_exponent_of_two_sizes():
+    lines = [_line({"width": 16, "height": 16}, i, v) for i, v in enumerate([90, 110, 95, 105])]
+    lines += [_line({"width": 32, "height": 32}, i, v) for i, v in enumerate([150, 250, 190, 210])]
+    (row,) = mass_size_exponents(summarize(lines))
+    rest, sizes, est = row
+    assert sizes == [16, 32] and est.n == 8 and rest["eta"] == 1.0
+    assert est.mean == pytest.approx(math.log(200 / 100) / math.log(2))
+    rel = [np.std(v, ddof=1) / 2 / np.mean(v) for v in ([90, 110, 95, 105], [150, 250, 190, 210])]
+    assert est.se == pytest.approx(math.hypot(*rel) / math.log(2))
 
 
 def test_pooled_estimates_by_hand():

@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 import decimal
 import io
+import json
 import math
 from collections import Counter
 from collections.abc import Iterable, Mapping, Sequence
@@ -359,6 +360,58 @@ def dimension_note(summaries: Sequence[PointSummary], options: Mapping[str, Any]
     return f"Dimensions: {box_convention(**options)}; " + "; ".join(parts) + "."
 
 
+def mass_size_exponents(
+    summaries: Sequence[PointSummary],
+) -> list[tuple[dict[str, Any], list[int], Estimate]]:
+    """``D_M`` in ``n_broken ~ L^D_M`` for every group of points that differ only in size.
+
+    Weighted least squares of ``log <n_broken>`` against ``log L`` with weights
+    ``(<n_broken> / se)^2``; the error is that fit's, so with two sizes it is the
+    propagated error of ``log(n_2 / n_1) / log(L_2 / L_1)``. Needs equal width and height
+    and at least two sizes with a standard error each.
+    """
+    groups: dict[str, list[PointSummary]] = {}
+    for s in summaries:
+        if s.params["width"] != s.params["height"] or "n_broken" not in s.estimates:
+            continue
+        rest = {k: v for k, v in s.params.items() if k not in ("width", "height")}
+        groups.setdefault(json.dumps(rest, sort_keys=True, default=str), []).append(s)
+    out = []
+    for group in groups.values():
+        ok = [
+            s
+            for s in group
+            if s.estimates["n_broken"].se > 0 and math.isfinite(s.estimates["n_broken"].se)
+        ]
+        sizes = sorted({int(s.params["width"]) for s in ok})
+        if len(sizes) < 2 or len(sizes) != len(ok):
+            continue
+        ok.sort(key=lambda s: int(s.params["width"]))
+        x = np.log([float(s.params["width"]) for s in ok])
+        n = np.array([s.estimates["n_broken"].mean for s in ok])
+        w = (n / np.array([s.estimates["n_broken"].se for s in ok])) ** 2
+        xm = float(np.sum(w * x) / np.sum(w))
+        sxx = float(np.sum(w * (x - xm) ** 2))
+        slope = float(np.sum(w * (x - xm) * np.log(n)) / sxx)
+        rest = {k: v for k, v in ok[0].params.items() if k not in ("width", "height")}
+        out.append((rest, sizes, Estimate(slope, math.sqrt(1.0 / sxx), sum(s.n for s in ok))))
+    return out
+
+
+def mass_size_table(summaries: Sequence[PointSummary]) -> str:
+    """Markdown table of :func:`mass_size_exponents` (empty when no size series exists)."""
+    rows = mass_size_exponents(summaries)
+    if not rows:
+        return ""
+    varied = [k for k in varied_params(summaries) if k != "size"]
+    header = [*varied, "sizes L", "N", "D_M (n_broken ~ L^D_M)"]
+    lines = [header, ["---"] * len(header)]
+    for rest, sizes, est in rows:
+        cells = [_fmt_param(rest[k]) for k in varied]
+        lines.append([*cells, ", ".join(map(str, sizes)), str(est.n), est.text])
+    return "\n".join("| " + " | ".join(r) + " |" for r in lines) + "\n"
+
+
 def error_table(summaries: Sequence[PointSummary]) -> str:
     """CSV of :func:`error_against_cpu` for every point and estimate (long format)."""
     buf = io.StringIO()
@@ -419,6 +472,14 @@ def write_report(
         "",
         markdown_table(summaries, metrics) if summaries else "(no realizations yet)\n",
     ]
+    mass = mass_size_table(summaries)
+    if mass:
+        md += [
+            "Mass-size exponent (the range-free check of MODEL.md §5): weighted fit of "
+            "log <n_broken> against log L.",
+            "",
+            mass,
+        ]
     dims = dimension_note(summaries, options or {})
     if dims:
         md += [dims, ""]
