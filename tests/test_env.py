@@ -468,8 +468,9 @@ def test_sb3_subproc_vec_env_with_action_masks():
         venv.close()
 
 
-def test_observation_values_stay_in_bounds_for_extreme_parameters():
-    env = make(a=1e-3, eta=50.0)
+@pytest.mark.parametrize("params", [{"a": 1e-3, "eta": 50.0}, {"a": 1e-6}, {"eta": 1e5}])
+def test_observation_values_stay_in_bounds_for_extreme_parameters(params):
+    env = make(**params)
     obs, _ = env.reset(seed=0)
     for _ in range(5):
         obs, *_ = env.step(env.extremal_action())

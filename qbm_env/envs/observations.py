@@ -141,6 +141,20 @@ def read_view(sim: Simulation) -> InterfaceView:
     return ViewReader(sim.config)(sim)
 
 
+def logs_may_leave_bounds(config: QBMConfig) -> bool:
+    """Whether some log feature can exceed :data:`LOG_BOUND` (then it is clipped).
+
+    ``|log z| <= 37`` (``z >= 2^-53``), so ``|log_threshold| <= 37 / a``; ``|log_energy|`` is
+    below ``log(1e24) + log(max(alpha, beta) / alpha) + 2 log(W) + 50`` (the zero floor
+    below, the energy of a bond holding the whole grip displacement above), and ``log_y``
+    and its gap add ``eta / 2`` times that. Only extreme ``a`` or ``eta`` get near 1e6.
+    """
+    c = config
+    log_v = 56.0 + math.log(max(c.alpha, c.beta) / c.alpha) + 2 * math.log(c.width) + 50.0
+    worst = 37.0 / c.a + 0.5 * c.eta * log_v
+    return 2 * worst > LOG_BOUND
+
+
 def _bond_features(lattice: Lattice) -> np.ndarray:
     """Per bond, float32 rows ``x, y, orientation_x, orientation_y``: shape (4, n_bonds).
 
@@ -249,6 +263,7 @@ class InterfaceObservation(ObservationKind):
         self._space = spaces.Dict(items)
         self._low = np.array(self.LOW, dtype=np.float32)[:, None]
         self._high = np.array(self.HIGH, dtype=np.float32)[:, None]
+        self._may_leave_bounds = logs_may_leave_bounds(config)
 
     @property
     def space(self) -> spaces.Dict:
@@ -286,8 +301,7 @@ class InterfaceObservation(ObservationKind):
         block[2] = view.log_y_rel
         block[3] = view.log_y_gap
         block[4:] = self.geometry[:, b]
-        # Only the logs can leave their bounds (the rest is in range by construction).
-        if n and np.abs(block[:4]).max() > LOG_BOUND:
+        if self._may_leave_bounds:
             np.clip(block, self._low, self._high, out=block)
         flags = np.zeros((2, self.capacity), dtype=np.int8)
         flags[1, :n] = view.loaded
