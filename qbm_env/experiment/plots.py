@@ -137,10 +137,13 @@ def plot_against(
             ax.set_xticks(xs, [str(v) for v in x])
     ax.set_xlabel("L" if param == "size" else param)
     ax.set_ylabel(metric)
-    if param == "beta" and all(
-        param_value(s.params, "beta") >= 0 for g in groups.values() for s in g
-    ):
-        ax.set_xscale("symlog", linthresh=0.005)
+    values = sorted({param_value(s.params, param) for g in groups.values() for s in g})
+    positive = [v for v in values if isinstance(v, float) and v > 0]
+    if param == "beta" and len(positive) > 2 and max(positive) / min(positive) > 100:
+        # beta spans decades and includes 0: logarithmic above the smallest positive value
+        ax.set_xscale("symlog", linthresh=min(positive), linscale=0.5)
+        ax.set_xticks(values, [_fmt(v) for v in values])
+        ax.xaxis.set_minor_formatter(_null_formatter())
     ax.set_title(f"{title}: {metric} against {param}".strip(": "), fontsize=9)
     if any(groups):
         ax.legend(fontsize=8)
