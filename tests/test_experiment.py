@@ -419,7 +419,8 @@ def test_cli_runs_a_grid_and_writes_tables_and_plots(tmp_path, capsys):
     assert qbm_main(argv) == 0
     assert "6 realizations run" in capsys.readouterr().out
     md = (out / "summary.md").read_text()
-    assert "Command: `qbm experiment grid --sizes 16 --eta 1 2 --n 3 --workers 1" in md
+    assert "- `qbm experiment grid --sizes 16 --eta 1 2 --n 3 --workers 1 --out" in md
+    assert "6 realizations" in md
     assert "| eta | N | CPU time (s) |" in md
     rows = list(csv.DictReader(io.StringIO((out / "summary.csv").read_text())))
     assert [r["eta"] for r in rows] == ["1.0", "2.0"] and {r["N"] for r in rows} == {"3"}

@@ -11,6 +11,7 @@ Examples::
 from __future__ import annotations
 
 import argparse
+import datetime
 import shlex
 import sys
 from pathlib import Path
@@ -135,6 +136,8 @@ def run_from_args(args: argparse.Namespace) -> int:
         except (ResultsFileError, ImportError) as exc:
             print(f"qbm experiment: error: {exc}", file=sys.stderr)
             return 2
+        if report.ran:
+            log_command(out, command, report.ran, report.cpu_time)
         if report.truncated_bytes:
             print(
                 f"qbm experiment: dropped a cut-off last line ({report.truncated_bytes} bytes) "
@@ -160,6 +163,15 @@ def run_from_args(args: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
+def log_command(out: Path, command: str, ran: int, cpu_time: float) -> None:
+    """Append the command to ``out/commands.txt`` (the summary lists what filled the folder)."""
+    from qbm_env.experiment.summary import COMMANDS_NAME
+
+    stamp = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
+    with open(out / COMMANDS_NAME, "a") as fh:
+        fh.write(f"{stamp}\t{ran} realizations, {cpu_time:.1f} s CPU\t{command}\n")
+
+
 def command_line(args: argparse.Namespace) -> str:
     """The ``qbm experiment`` command that the arguments stand for (non-default options)."""
     words = ["qbm", "experiment", args.study]
@@ -175,6 +187,8 @@ def command_line(args: argparse.Namespace) -> str:
         words += ["--metrics", *args.metrics]
     if not args.resume:
         words.append("--no-resume")
+    if args.summary_only:
+        words.append("--summary-only")
     return " ".join(shlex.quote(w) for w in words)
 
 

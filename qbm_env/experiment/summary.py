@@ -214,6 +214,9 @@ def _floats(values: Iterable[Any]) -> list[float]:
     return [float(v) for v in values if v is not None]
 
 
+# The log of the commands that ran realizations into a folder (written by the CLI).
+COMMANDS_NAME = "commands.txt"
+
 # Order of the parameters in tables and in the sorting of points.
 PARAM_ORDER = ("width", "height", "eta", "a", "beta", "alpha", "interface", "boundary")
 
@@ -454,8 +457,17 @@ def write_report(
             figures, plot_notes = write_plots(summaries, out / "plots", title=title)
             notes += plot_notes
     md = [f"# {title}", ""]
+    logged = (
+        (out / COMMANDS_NAME).read_text().splitlines() if (out / COMMANDS_NAME).exists() else []
+    )
+    if logged:
+        md += ["Commands that ran the realizations (UTC time, what each one ran):", ""]
+        for entry in logged:
+            stamp, what, cmd = (entry.split("\t") + ["", ""])[:3]
+            md.append(f"- `{cmd}` ({stamp}: {what})")
+        md.append("")
     if command:
-        md += [f"Command: `{command}`", ""]
+        md += [f"Summary written by: `{command}`", ""]
     total_cpu = sum(s.cpu_time for s in summaries)
     md += [
         f"Machine: {machine_description()}.",
