@@ -6,6 +6,10 @@ realization (seed 0) for the same number of breaks twice: with the bare core
 mask, reward components, info, all of it). Inside the env run the time spent in the core's
 ``break_bond`` is measured too; the rest is the env's own overhead. Each figure is the best of
 ``--repeats`` runs. Construction and reset are not timed.
+
+``--clock cpu`` (the default) times with the process's CPU clock, which on a shared machine
+does not count the time other processes hold the cores; ``--clock wall`` uses wall time. On
+an idle machine the two agree.
 """
 
 from __future__ import annotations
@@ -20,16 +24,19 @@ from qbm_env.config import QBMConfig
 from qbm_env.dynamics import Simulation
 from qbm_env.envs.qbm import QBMEnv
 
+CLOCKS = {"cpu": time.process_time, "wall": time.perf_counter}
+_clock = time.process_time
+
 
 def time_core(config: QBMConfig, seed: int, steps: int) -> tuple[float, int]:
     """Seconds for ``steps`` extremal breaks of the bare core (fewer if it stops first)."""
     sim = Simulation(config, seed=seed)
     n = 0
-    t0 = time.perf_counter()
+    t0 = _clock()
     while n < steps and not sim.done:
         sim.step()
         n += 1
-    return time.perf_counter() - t0, n
+    return _clock() - t0, n
 
 
 def time_env(
@@ -44,20 +51,20 @@ def time_env(
 
     def timed_break(bond: int | None) -> int:
         nonlocal core
-        t = time.perf_counter()
+        t = _clock()
         out = inner(bond)
-        core += time.perf_counter() - t
+        core += _clock() - t
         return out
 
     env.sim.break_bond = timed_break  # type: ignore[method-assign]
     n = 0
-    t0 = time.perf_counter()
+    t0 = _clock()
     while n < steps:
         _, _, terminated, truncated, _ = env.step(env.extremal_action())
         n += 1
         if terminated or truncated:
             break
-    return time.perf_counter() - t0, core, n
+    return _clock() - t0, core, n
 
 
 def bench(
@@ -67,8 +74,13 @@ def bench(
     repeats: int = 3,
     solver: str = "auto",
     env_options: dict[str, Any] | None = None,
+    clock: str = "cpu",
 ) -> list[dict[str, Any]]:
     """One row per size: core and env steps per second, env overhead per step."""
+    global _clock
+    if clock not in CLOCKS:
+        raise ValueError(f"clock={clock!r}: must be one of {sorted(CLOCKS)}")
+    _clock = CLOCKS[clock]
     rows = []
     for size in sizes:
         config = QBMConfig(width=size, height=size, solver=solver)
@@ -87,6 +99,7 @@ def bench(
             {
                 "size": f"{size}x{size}",
                 "solver": solver,
+                "clock": clock,
                 "steps": n,
                 "core_steps_per_s": 1.0 / core,
                 "env_steps_per_s": 1.0 / env,
@@ -102,13 +115,14 @@ def bench(
 def table(rows: Sequence[dict[str, Any]]) -> str:
     """The rows as a Markdown table."""
     head = (
-        "| lattice | solver | steps | core steps/s | env steps/s | core ms/step | env ms/step "
-        "| env overhead ms/step | overhead / core step |"
+        "| lattice | solver | clock | steps | core steps/s | env steps/s | core ms/step "
+        "| env ms/step | env overhead ms/step | overhead / core step |"
     )
-    lines = [head, "|" + " --- |" * 9]
+    lines = [head, "|" + " --- |" * 10]
     for r in rows:
         lines.append(
-            f"| {r['size']} | {r['solver']} | {r['steps']} | {r['core_steps_per_s']:.1f} "
+            f"| {r['size']} | {r['solver']} | {r['clock']} | {r['steps']} "
+            f"| {r['core_steps_per_s']:.1f} "
             f"| {r['env_steps_per_s']:.1f} | {r['core_ms']:.3f} | {r['env_ms']:.3f} "
             f"| {r['overhead_ms']:.3f} | {r['overhead_ratio']:.1%} |"
         )
@@ -125,6 +139,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=3, help="best of this many runs [3]")
     parser.add_argument("--solver", default="auto", help="elastic solver [auto]")
     parser.add_argument("--observation", default="interface", help="observation kind [interface]")
+    parser.add_argument("--clock", default="cpu", help="cpu | wall [cpu]")
     args = parser.parse_args(argv)
     rows = bench(
         args.sizes,
@@ -133,6 +148,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         repeats=args.repeats,
         solver=args.solver,
         env_options={"observation": args.observation},
+        clock=args.clock,
     )
     print(table(rows))
     return 0

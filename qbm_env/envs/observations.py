@@ -107,7 +107,7 @@ class ViewReader:
         self.log_v_floor = math.log(config.zero_energy) - log_v_ref
 
     def __call__(self, sim: Simulation) -> InterfaceView:
-        bonds = sim.interface
+        bonds = sim.on_interface.nonzero()[0]  # = sim.interface, increasing (and faster)
         log_x = sim.log_x[bonds]
         log_threshold = log_x - self.log_x_sup
         eta = self.eta
@@ -156,14 +156,14 @@ def logs_may_leave_bounds(config: QBMConfig) -> bool:
 
 
 def _bond_features(lattice: Lattice) -> np.ndarray:
-    """Per bond, float32 rows ``x, y, orientation_x, orientation_y``: shape (4, n_bonds).
+    """Per bond, float32 ``x, y, orientation_x, orientation_y``: shape (n_bonds, 4).
 
     ``x, y`` is the midpoint in ``[0, 1)`` (over ``W`` and over the period
     ``H sqrt(3)/2``), the orientation is the unit vector ``r_hat``.
     """
     mid = lattice.bond_midpoint
     pos = np.column_stack([mid[:, 0] / lattice.width, mid[:, 1] / (lattice.height * SQRT3_2)])
-    return np.vstack([np.clip(pos, 0.0, 1.0).T, lattice.unit.T]).astype(np.float32)
+    return np.ascontiguousarray(np.hstack([np.clip(pos, 0.0, 1.0), lattice.unit]), np.float32)
 
 
 class ObservationKind(ABC):
@@ -300,7 +300,7 @@ class InterfaceObservation(ObservationKind):
         block[1] = view.log_threshold
         block[2] = view.log_y_rel
         block[3] = view.log_y_gap
-        block[4:] = self.geometry[:, b]
+        block[4:] = np.take(self.geometry, b, axis=0).T  # take: faster than fancy indexing
         if self._may_leave_bounds:
             np.clip(block, self._low, self._high, out=block)
         flags = np.zeros((2, self.capacity), dtype=np.int8)
@@ -382,7 +382,7 @@ class CandidatesObservation(ObservationKind):
         rows[:m, 2] = view.log_y_rel[p]
         rows[:m, 3] = view.log_energy[p]
         rows[:m, 4] = np.minimum(view.log_threshold[p], 0.0)
-        rows[:m, 5:] = self.geometry[:, view.bonds[p]].T
+        rows[:m, 5:] = np.take(self.geometry, view.bonds[p], axis=0)
         n_b = self.lattice.n_bonds
         glob = np.array(
             [sim.n_broken / n_b, len(view.bonds) / n_b, view.loaded.sum() / n_b],

@@ -11,12 +11,10 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
-from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, NamedTuple
 
 
-@dataclass(frozen=True)
-class Transition:
+class Transition(NamedTuple):
     """What one step did, in the terms the reward components need.
 
     Attributes
@@ -162,4 +160,7 @@ def reward_weights(spec: str | Mapping[str, float]) -> dict[str, float]:
 def evaluate(weights: Mapping[str, float], t: Transition) -> tuple[float, dict[str, float]]:
     """The weighted reward and the value of every component."""
     values = {name: c.value(t) for name, c in REWARD_COMPONENTS.items()}
-    return float(sum(weights[n] * v for n, v in values.items())), values
+    reward = 0.0
+    for name, v in values.items():
+        reward += weights[name] * v
+    return reward, values
