@@ -37,11 +37,12 @@ step solves the capacitance system afresh from exact entries of ``G``, so nothin
 
 Where ``G`` comes from:
 
-- periodic boundary: ``G`` is invariant under a shift by two rows, so the responses to unit
-  forces on the nodes of rows 0 and 1 (a table of ``2W x n_nodes`` 2x2 blocks) give every
-  entry. The table does not depend on the disorder, the grips or the strain; it is built
-  once per geometry and ``(alpha, beta)`` and kept in the on-disk cache
-  (:mod:`qbm_env.elastic.cache`), shared by every realization and process;
+- periodic boundary: ``G`` is invariant under a shift by two rows and under the glide
+  ``(r, c) -> (r + 1, W - 1 - c)``, so the responses to unit forces on the nodes of row 0
+  (a table of ``W x n_nodes`` 2x2 blocks) give every entry. The table does not depend on
+  the disorder, the grips or the strain; it is built once per geometry and
+  ``(alpha, beta)`` and kept in the on-disk cache (:mod:`qbm_env.elastic.cache`), shared
+  by every realization and process;
 - free boundary (no such symmetry), or a periodic table larger than ``TABLE_MAX_BYTES``:
   ``K0`` is factorised once per process and the response to a node is solved for the first
   time that node joins the crack.
@@ -69,7 +70,7 @@ TABLE_MAX_BYTES = 3 << 30
 # Column store of the factorised Green's function (free boundary): above this it is emptied
 # and refilled on demand, so that a long-lived process does not grow without bound.
 COLUMN_STORE_MAX_BYTES = 2 << 30
-TABLE_VERSION = 1
+TABLE_VERSION = 2
 _RHS_CHUNK = 64
 
 
@@ -123,27 +124,48 @@ def _solve_refined(lu: spla.SuperLU, Kff: sp.csr_matrix, rhs: np.ndarray) -> np.
 
 
 class PeriodicGreen(Green):
-    """``G`` of the periodic lattice from the table of responses to rows 0 and 1.
+    """``G`` of the periodic lattice from the table of responses to the nodes of row 0.
 
-    ``table[s, p, a, b]``: response of node ``p`` to a force on node ``s`` (``s < 2W``).
-    A node ``q`` in row ``r`` is the image of ``q - 2 floor(r/2) W`` in rows 0-1 under the
-    shift by ``2 floor(r/2)`` rows, and so is every target node, modulo the height.
+    ``table[c, p, a, b]``: displacement ``a`` of node ``p`` under a unit force ``b`` on node
+    ``(0, c)``. Two symmetries of the periodic lattice between the grips give every other
+    source: the shift by two rows, and the glide ``(r, c) -> (r + 1, W - 1 - c)`` (a mirror
+    ``x -> W - 1/2 - x`` and a shift by one row; it swaps the grips, which both hold
+    ``u = 0`` in ``G``, and maps ``(u_x, u_y)`` to ``(-u_x, u_y)``). For a source in row
+    ``rq`` and a target in row ``rp`` the relative row is ``(rp - rq) mod H`` either way;
+    an odd source row mirrors both columns and flips the sign of the ``xy`` couplings.
     """
 
     def __init__(self, lattice: Lattice, table: np.ndarray, stiffness: sp.csr_matrix) -> None:
         self.width = lattice.width
+        self.height = lattice.height
         self.n_nodes = lattice.n_nodes
         self.table = np.asarray(table)  # plain view: memmap indexing has extra overhead
         self._lattice = lattice
         self._K = stiffness
 
     def pairs(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:
-        shift = (q // (2 * self.width)) * (2 * self.width)
-        return self.table[q - shift, (p - shift) % self.n_nodes]
+        W = self.width
+        rq, cq = np.divmod(q, W)
+        rp, cp = np.divmod(p, W)
+        odd = (rq & 1).astype(bool)
+        src = np.where(odd, W - 1 - cq, cq)
+        tgt = ((rp - rq) % self.height) * W + np.where(odd, W - 1 - cp, cp)
+        out = self.table[src, tgt]
+        flip = np.where(odd, -1.0, 1.0)
+        out[:, 0, 1] *= flip
+        out[:, 1, 0] *= flip
+        return out
 
     def from_source(self, p: np.ndarray, q: int) -> np.ndarray:
-        shift = (q // (2 * self.width)) * (2 * self.width)
-        return self.table[q - shift, (p - shift) % self.n_nodes]
+        W = self.width
+        rq, cq = divmod(int(q), W)
+        rp, cp = np.divmod(p, W)
+        if rq & 1:
+            out = self.table[W - 1 - cq, ((rp - rq) % self.height) * W + (W - 1 - cp)]
+            out[:, 0, 1] *= -1.0
+            out[:, 1, 0] *= -1.0
+            return out
+        return self.table[cq, ((rp - rq) % self.height) * W + cp]
 
     def intact_displacement(self, u_grip: np.ndarray) -> np.ndarray:
         # u0 = G f with f = -K_fg u_g. The grips are invariant under the two-row shift, so
@@ -238,14 +260,14 @@ class FactorGreen(Green):
 
 
 def build_periodic_table(lattice: Lattice, alpha: float, beta: float, out: np.ndarray) -> None:
-    """Fill ``out`` (2W, n_nodes, 2, 2) with the responses to unit forces on rows 0 and 1."""
+    """Fill ``out`` (W, n_nodes, 2, 2) with the responses to unit forces on row 0."""
     K, free = _free_stiffness(lattice, alpha, beta)
     Kff = K[free][:, free].tocsr()
     lu = _factorise(K, free)
     free_pos = np.full(2 * lattice.n_nodes, -1, dtype=np.int64)
     free_pos[free] = np.arange(len(free))
     W = lattice.width
-    sources = np.flatnonzero(lattice.grip[: 2 * W] == 0)
+    sources = np.flatnonzero(lattice.grip[:W] == 0)
     out[...] = 0.0
     per = _RHS_CHUNK // 2
     for lo in range(0, len(sources), per):
@@ -262,7 +284,7 @@ def build_periodic_table(lattice: Lattice, alpha: float, beta: float, out: np.nd
 def table_key(lattice: Lattice, alpha: float, beta: float) -> dict[str, object]:
     """Everything the periodic table depends on (the disorder, grips and strain do not enter)."""
     return {
-        "kind": "green-periodic-rows01",
+        "kind": "green-periodic-row0-glide",
         "version": TABLE_VERSION,
         "width": lattice.width,
         "height": lattice.height,
@@ -275,7 +297,7 @@ def table_key(lattice: Lattice, alpha: float, beta: float) -> dict[str, object]:
 
 def table_bytes(width: int, height: int) -> int:
     """Size of the periodic table of a ``width x height`` lattice."""
-    return 2 * width * width * height * 4 * 8
+    return width * width * height * 4 * 8
 
 
 _GREENS: dict[tuple[object, ...], Green] = {}
@@ -308,7 +330,7 @@ def green_for(lattice: Lattice, config: QBMConfig) -> Green:
             assert folder is not None
             key = table_key(lattice, config.alpha, config.beta)
             name = entry_name(f"green-periodic-{lattice.width}x{lattice.height}", key)
-            shape = (2 * lattice.width, lattice.n_nodes, 2, 2)
+            shape = (lattice.width, lattice.n_nodes, 2, 2)
             table, built = load_or_build(
                 folder,
                 name,
