@@ -267,3 +267,19 @@ def test_model_references_64(eta, beta, mean, sem, digits):
     assert abs(n.std(ddof=1) / np.sqrt(len(n)) - sem) <= half
     expected = "unloaded" if beta == 0 else "disconnected"
     assert all(s.stop_reason == expected for s in sims)
+
+
+@pytest.mark.parametrize("boundary", ["periodic", "free"])
+def test_simulation_with_fast_solver_pickles(boundary):
+    import pickle
+
+    cfg = QBMConfig(width=12, height=12, boundary=boundary)
+    sim = Simulation(cfg, seed=2)
+    for _ in range(10):
+        sim.step()
+    clone = pickle.loads(pickle.dumps(sim))
+    # the Green's function travels by reference to the cache, not as data
+    assert len(pickle.dumps(sim.solver.green)) < 1000
+    while not sim.done:
+        assert sim.step() == clone.step()
+    assert clone.order == sim.order

@@ -82,6 +82,14 @@ class Green:
     """
 
     n_nodes: int
+    # (width, height, boundary, alpha, beta, cache_dir): pickles by reference to the cache
+    # (a table can be a gigabyte, a factorisation does not pickle at all)
+    origin: tuple[int, int, str, float, float, str | None] | None = None
+
+    def __reduce__(self) -> tuple[object, tuple[object, ...]]:
+        if self.origin is None:
+            raise TypeError(f"{type(self).__name__} made outside green_for() does not pickle")
+        return _restore_green, self.origin
 
     def pairs(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:
         raise NotImplementedError
@@ -302,7 +310,19 @@ def table_bytes(width: int, height: int) -> int:
 
 _GREENS: dict[tuple[object, ...], Green] = {}
 _GREENS_LOCK = threading.Lock()
+_GREENS_MAX = 8  # geometries held per process (solvers keep their own reference)
 LAST_BUILD: dict[str, float] = {}
+
+
+def _restore_green(
+    width: int, height: int, boundary: str, alpha: float, beta: float, folder: str | None
+) -> Green:
+    from qbm_env.lattice import build_lattice
+
+    config = QBMConfig(
+        width=width, height=height, boundary=boundary, alpha=alpha, beta=beta, cache_dir=folder
+    )
+    return green_for(build_lattice(width, height, boundary), config)
 
 
 def green_for(lattice: Lattice, config: QBMConfig) -> Green:
@@ -345,6 +365,16 @@ def green_for(lattice: Lattice, config: QBMConfig) -> Green:
         else:
             green = FactorGreen(lattice, config.alpha, config.beta)
             LAST_BUILD.update(seconds=time.perf_counter() - t0, built=1.0)
+        green.origin = (
+            lattice.width,
+            lattice.height,
+            lattice.boundary,
+            float(config.alpha),
+            float(config.beta),
+            config.cache_dir,
+        )
+        while len(_GREENS) >= _GREENS_MAX:
+            _GREENS.pop(next(iter(_GREENS)))
         _GREENS[mem_key] = green
         return green
 
