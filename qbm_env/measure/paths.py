@@ -191,10 +191,12 @@ def _winding_cycle(graph: CrackGraph, mask: np.ndarray) -> ChemicalPath:
     rows_mod = nodes // lat.width
     counts = np.bincount(rows_mod, minlength=H)
     counts[counts == 0] = np.iinfo(np.int64).max
-    sources = np.flatnonzero(rows_mod == int(np.argmin(counts)))
+    row0 = int(np.argmin(counts))
+    sources = np.flatnonzero(rows_mod == row0)
+    sources = _straight_first(local, delta, urow, rows_mod, sources, row0, H)
     K = max(1, math.ceil(span / H))
     while True:
-        best = _cycle_in_cover(local, delta, nb, sources, K)
+        best = _cycle_in_cover(local, delta, nb, sources, K, H)
         length = best[0]
         # A path leaving images -K .. K+1 climbs from its start height past
         # min(urow) + (K+2) H, or sinks below max(urow) - (K+1) H, and must come back to
@@ -219,14 +221,52 @@ def _winding_cycle(graph: CrackGraph, mask: np.ndarray) -> ChemicalPath:
     )
 
 
+def _straight_first(
+    local: np.ndarray,
+    delta: np.ndarray,
+    urow: np.ndarray,
+    rows_mod: np.ndarray,
+    sources: np.ndarray,
+    row0: int,
+    H: int,
+) -> np.ndarray:
+    """Sources that close a cycle of the least possible length ``H`` first.
+
+    A cycle of ``H`` bonds climbs one row per bond. Which sources have one follows from a
+    single sweep up one period: every node carries the bit set of the sources that reach
+    it climbing, rows ``row0 + 1, ..., row0 + H`` in turn. When the sweep finds one, the
+    first cover search returns it and the lower bound ends the search.
+    """
+    n_src = len(sources)
+    n_words = (n_src + 63) // 64
+    climb = urow[local[:, 1]] + delta * H - urow[local[:, 0]]
+    lower = np.where(climb > 0, local[:, 0], local[:, 1])
+    upper = np.where(climb > 0, local[:, 1], local[:, 0])
+    up = climb != 0
+    lower, upper = lower[up], upper[up]
+    by_row = rows_mod[lower]
+    reach = np.zeros((len(urow), n_words), dtype=np.uint64)
+    bit = np.arange(n_src)
+    one = np.left_shift(np.uint64(1), (bit % 64).astype(np.uint64))
+    reach[sources, bit // 64] = one
+    for t in range(H):
+        r = (row0 + t) % H
+        sel = by_row == r
+        reach[rows_mod == (r + 1) % H] = 0
+        np.bitwise_or.at(reach, upper[sel], reach[lower[sel]])
+    closes = (reach[sources, bit // 64] & one) != 0
+    return np.concatenate([sources[closes], sources[~closes]])
+
+
 def _cycle_in_cover(
-    local: np.ndarray, delta: np.ndarray, nb: int, sources: np.ndarray, K: int
+    local: np.ndarray, delta: np.ndarray, nb: int, sources: np.ndarray, K: int, floor: int
 ) -> tuple[int, np.ndarray]:
     """Shortest path from ``(v, 0)`` to ``(v, 1)`` over ``v`` in ``sources``, images ``-K..K+1``.
 
-    Returns the length and the cover-node sequence (cover node ``(v, k)`` is
-    ``(k + K) * nb + v``). Raises if no source reaches its image (cannot happen on a
-    backbone with a winding block).
+    ``floor`` is a lower bound on the length (``H``: a bond gains at most one row), so the
+    search over sources ends as soon as a cycle that short is found. Returns the length
+    and the cover-node sequence (cover node ``(v, k)`` is ``(k + K) * nb + v``). Raises if
+    no source reaches its image (cannot happen on a backbone with a winding block).
     """
     n_img = 2 * K + 2
     rows, cols = [], []
@@ -237,18 +277,27 @@ def _cycle_in_cover(
         cols.append(k2[ok] * nb + local[ok, 1])
     r = np.concatenate(rows)
     c = np.concatenate(cols)
-    cover = sp.csr_matrix((np.ones(len(r), dtype=np.int8), (r, c)), shape=(n_img * nb, n_img * nb))
+    # Both directions stored, float64, canonical CSR: csgraph then uses the matrix as it
+    # is instead of converting (and transposing) it on every call.
+    cover = sp.csr_matrix(
+        (np.ones(2 * len(r)), (np.concatenate([r, c]), np.concatenate([c, r]))),
+        shape=(n_img * nb, n_img * nb),
+    )
+    cover.sum_duplicates()
     best_len = np.inf
     best_seq: np.ndarray | None = None
     chunk = max(1, 2_000_000 // (n_img * nb))
     for start in range(0, len(sources), chunk):
+        if best_len <= floor:
+            break  # no cycle can be shorter than the lower bound
         src = sources[start : start + chunk]
         origin = K * nb + src
         target = (K + 1) * nb + src
-        limit = best_len if np.isfinite(best_len) else np.inf
+        # Only strictly shorter cycles matter: stop every search one bond short of the best.
+        limit = best_len - 1 if np.isfinite(best_len) else np.inf
         dist, pred = csgraph.dijkstra(
             cover,
-            directed=False,
+            directed=True,
             indices=origin,
             unweighted=True,
             return_predecessors=True,
