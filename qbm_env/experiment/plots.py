@@ -360,19 +360,22 @@ def plot_crack(s: PointSummary, folder: Path, varied: Sequence[str]) -> Path:
     line = s.lines[0]
     lat = _lattice(s.params)
     broken = _broken(line)
-    scale = 7.0 / max(lat.width, lat.height * math.sqrt(3) / 2)
+    side = 7.0 if max(lat.width, lat.height) <= 64 else 9.0
+    scale = side / max(lat.width, lat.height * math.sqrt(3) / 2)
     fig = _figure(
         (max(4.0, lat.width * scale), max(3.5, lat.height * math.sqrt(3) / 2 * scale + 0.5))
     )
     ax = fig.add_subplot()
-    draw_crack(ax, lat, broken, color="0.6", linewidth=1.0, label=f"crack ({len(broken)})")
+    # thinner lines on larger lattices, so that neighbouring bonds stay apart
+    lw = min(1.0, math.sqrt(40.0 / max(lat.width, lat.height)))
+    draw_crack(ax, lat, broken, color="0.6", linewidth=lw, label=f"crack ({len(broken)})")
     bb = backbone(lat, broken)
     draw_crack(
         ax,
         lat,
         bb,
         color="tab:orange",
-        linewidth=1.8,
+        linewidth=1.8 * lw,
         outline=False,
         label=f"backbone ({len(bb)})",
     )
@@ -383,7 +386,7 @@ def plot_crack(s: PointSummary, folder: Path, varied: Sequence[str]) -> Path:
             lat,
             np.asarray(path.bonds, dtype=np.int64),
             color="crimson",
-            linewidth=2.4,
+            linewidth=2.2 * lw,
             outline=False,
             label=f"chemical path ({path.length})",
         )
