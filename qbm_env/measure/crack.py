@@ -187,13 +187,18 @@ def edge_blocks(n_nodes: int, edges: np.ndarray) -> np.ndarray:
     Returns
     -------
     ndarray of int64, shape (m,)
-        A block label per edge (a node id: the lower end of the block's first tree edge).
+        A block label per edge (labels are arbitrary; equal labels, same block).
     """
     edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
     m = len(edges)
     if m == 0:
         return np.zeros(0, dtype=np.int64)
-    n = n_nodes
+    if edges.min() < 0 or edges.max() >= n_nodes:
+        raise ValueError(f"edge ends must lie in [0, {n_nodes})")
+    # Work on the nodes that carry an edge only (a crack touches few of the lattice's).
+    touched, compact = np.unique(edges, return_inverse=True)
+    edges = compact.reshape(-1, 2)
+    n = len(touched)
     simple = sp.csr_matrix((np.ones(m, dtype=np.int8), (edges[:, 0], edges[:, 1])), shape=(n, n))
     _, label = csgraph.connected_components(simple, directed=False)
     reps = np.unique(label, return_index=True)[1]
