@@ -3,16 +3,22 @@
 ``python -m qbm_env.measure.bench [--sizes 64 128] [--eta 0 1] [--seed 0]`` grows one crack
 per (size, eta) to breakdown and prints a Markdown table of the CPU time of each metric
 (measured alone, so shared work such as the backbone is counted in each metric that needs
-it) and of ``"all"`` together.
+it) and of ``"all"`` together. ``--density p`` measures instead a random crack (every bond
+broken with probability ``p``, periodic lattice): the dense cracks of ``eta = 0`` at sizes
+the dynamics takes long to reach.
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from typing import Any
+
+import numpy as np
 
 from qbm_env.config import QBMConfig
 from qbm_env.dynamics import Simulation
+from qbm_env.lattice import build_lattice
 from qbm_env.measure import METRICS, measure_crack
 
 
@@ -21,28 +27,48 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sizes", type=int, nargs="+", default=[64, 128])
     parser.add_argument("--eta", type=float, nargs="+", default=[0.0, 1.0])
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--density", type=float, default=None)
     args = parser.parse_args(argv)
     cols = [*METRICS, "all"]
     print("| W x H | eta | broken | run (s) | " + " | ".join(cols) + " |")
     print("|---" * (4 + len(cols)) + "|")
     for size in args.sizes:
-        for eta in args.eta:
-            cfg = QBMConfig(width=size, height=size, eta=eta)
+        for eta in args.eta if args.density is None else [None]:
             t0 = time.process_time()
-            sim = Simulation(cfg, seed=args.seed).run()
+            if eta is None:
+                crack: Any = _random_crack(size, args.density, args.seed)
+                label, n_broken = f"p = {args.density:g}", len(crack["broken"])
+            else:
+                cfg = QBMConfig(width=size, height=size, eta=eta)
+                crack = Simulation(cfg, seed=args.seed).run()
+                label, n_broken = f"{eta:g}", crack.n_broken
             run = time.process_time() - t0
             cells = []
             for name in cols:
                 t0 = time.process_time()
-                measure_crack(sim, name)
+                measure_crack(crack, name)
                 cells.append(f"{time.process_time() - t0:.3f}")
             print(
-                f"| {size} x {size} | {eta:g} | {sim.n_broken} | {run:.1f} | "
+                f"| {size} x {size} | {label} | {n_broken} | {run:.1f} | "
                 + " | ".join(cells)
                 + " |",
                 flush=True,
             )
     return 0
+
+
+def _random_crack(size: int, density: float, seed: int) -> dict[str, Any]:
+    """A crack record with every bond of a periodic lattice broken with probability ``p``."""
+    lat = build_lattice(size, size, "periodic")
+    rng = np.random.default_rng(seed)
+    broken = np.flatnonzero(rng.random(lat.n_bonds) < density)
+    return {
+        "width": size,
+        "height": size,
+        "boundary": "periodic",
+        "n_bonds": lat.n_bonds,
+        "broken": broken.tolist(),
+    }
 
 
 if __name__ == "__main__":
