@@ -482,3 +482,30 @@ def test_measures_are_finite_and_consistent_on_random_cracks(
         assert np.ptp(cp.coords[:, 1]) >= (lat.height - (boundary == "free")) * SQRT3_2 - 1e-9
         steps = np.linalg.norm(np.diff(cp.coords, axis=0), axis=1)
         assert np.allclose(steps, 1.0)  # drawn in one piece, every bond at unit length
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    width=st.integers(3, 8),
+    half_height=st.integers(2, 4),
+    density=st.floats(0.3, 0.8),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_winding_cycle_length_matches_a_wide_cover(width, half_height, density, seed):
+    """The cut cover (images widened until exact) against a plain search over 14 images."""
+    nx = pytest.importorskip("networkx")
+    lat = build_lattice(width, 2 * half_height, "periodic")
+    rng = np.random.default_rng(seed)
+    crack = np.flatnonzero(rng.random(lat.n_bonds) < density)
+    G = nx.Graph()
+    for b in crack:
+        i, j = (int(v) for v in lat.bonds[b])
+        for k in range(-6, 8):
+            G.add_edge((i, k), (j, k + int(lat.seam[b])))
+    dist = [
+        nx.shortest_path_length(G, (v, 0), (v, 1))
+        for v in {int(n) for n in lat.bonds[crack].ravel()}
+        if nx.has_path(G, (v, 0), (v, 1))
+    ]
+    cp = chemical_path(lat, crack)
+    assert (None if cp is None else cp.length) == (min(dist) if dist else None)
