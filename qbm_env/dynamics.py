@@ -12,8 +12,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.sparse as sp
-import scipy.sparse.csgraph as csgraph
 
 from qbm_env.config import QBMConfig, QBMConfigError
 from qbm_env.disorder import check_z, draw_z, log_threshold
@@ -99,7 +97,9 @@ class Simulation:
         self.order: list[int] = []
         self.history = History()
         self.stop_reason: str | None = None
-        self._rows_cut = np.zeros(self.lattice.height, dtype=bool)
+        self._dual = _DualCut(self.lattice)
+        self._pending: np.ndarray = np.zeros(0, dtype=np.int64)
+        self._interface_cache: np.ndarray | None = None
         self._logy_cache: np.ndarray | None = None
         self._break(self.lattice.seed_bond)
         self._check_stop()
@@ -123,7 +123,9 @@ class Simulation:
     @property
     def interface(self) -> np.ndarray:
         """Interface bond indices, increasing."""
-        return np.flatnonzero(self.on_interface)
+        if self._interface_cache is None:
+            self._interface_cache = np.flatnonzero(self.on_interface)
+        return self._interface_cache
 
     def bond_energy(self, bonds: np.ndarray | None = None) -> np.ndarray:
         """Elastic energy ``V`` of the given bonds (default: the interface) in equilibrium."""
@@ -190,7 +192,10 @@ class Simulation:
         self.history.energy.append(self.elastic_energy())
         self.history.interface_size.append(int(len(logy)))
         if self.ever_on_interface is not None:
-            self.ever_on_interface |= self.on_interface
+            # bonds leave the interface only by breaking, so the bonds that joined it since
+            # the last choice are exactly the ones not yet marked
+            self.ever_on_interface[self._pending] = True
+        self._pending = np.zeros(0, dtype=np.int64)
         self._break(int(bond))
         self.history.broken.append(int(bond))
         self._check_stop()
@@ -211,12 +216,13 @@ class Simulation:
         self.on_interface[bond] = False
         self.order.append(bond)
         nb = lat.bond_neighbours(bond, self.config.interface)
-        nb = nb[~self.broken[nb] & lat.breakable[nb]]
+        nb = nb[~self.broken[nb] & lat.breakable[nb] & ~self.on_interface[nb]]
         self.on_interface[nb] = True
-        if lat.bond_slot[lat.bonds[bond, 0], 0] == bond:
-            self._rows_cut[lat.bonds[bond, 0] // lat.width] = True
+        self._pending = np.concatenate([self._pending, nb])
+        self._dual.cut(bond)
         if self.solver is not None:
             self.solver.on_break(bond)
+        self._interface_cache = None
         self._logy_cache = None
 
     def _check_stop(self) -> None:
@@ -228,17 +234,55 @@ class Simulation:
             self.stop_reason = "max_steps"
 
     def _disconnected(self) -> bool:
-        """No path of intact bonds joins the grips (checked only once every row is cut)."""
-        # Each row is a path of horizontal bonds between the grips, so a separating crack
-        # must have broken a horizontal bond in every row.
-        if not self._rows_cut.all():
-            return False
-        lat = self.lattice
-        b = lat.bonds[~self.broken]
-        n = lat.n_nodes
-        graph = sp.coo_matrix((np.ones(len(b), dtype=np.int8), (b[:, 0], b[:, 1])), shape=(n, n))
-        _, label = csgraph.connected_components(graph, directed=False)
-        return not np.isin(label[lat.grip == -1], label[lat.grip == 1]).any()
+        return self._dual.separated
+
+
+class _DualCut:
+    """Union-find on the dual (honeycomb) lattice: are the grips still connected?
+
+    By planar duality the intact bonds join the grips unless the dual edges of the broken
+    bonds join the outer face below row 0 to the one above row ``H-1`` (free boundary) or
+    close a dual cycle that winds around the period (periodic boundary). Each node keeps
+    its winding offset to its parent, so one union per break answers in near-constant time
+    (a graph search per step would cost the whole lattice).
+    """
+
+    def __init__(self, lattice: Lattice) -> None:
+        self.ends, self.winding = lattice.dual_edges
+        n = len(lattice.triangles) + 2
+        self.parent = list(range(n))
+        self.offset = [0] * n
+        self.bottom, self.top = n - 2, n - 1
+        self.free = lattice.boundary == "free"
+        self.separated = False
+
+    def _find(self, t: int) -> tuple[int, int]:
+        path = []
+        while self.parent[t] != t:
+            path.append(t)
+            t = self.parent[t]
+        root, total = t, 0
+        for node in reversed(path):  # compress, turning offsets into offsets to the root
+            total += self.offset[node]
+            self.offset[node] = total
+            self.parent[node] = root
+        return root, (self.offset[path[0]] if path else 0)
+
+    def cut(self, bond: int) -> None:
+        a, b = (int(v) for v in self.ends[bond])
+        if a < 0 or b < 0:
+            return
+        ra, oa = self._find(a)
+        rb, ob = self._find(b)
+        d = int(self.winding[bond])  # winding(b) - winding(a) along this dual edge
+        if ra == rb:
+            if oa + d != ob:
+                self.separated = True
+        else:
+            self.parent[rb] = ra
+            self.offset[rb] = oa + d - ob
+        if self.free and self._find(self.bottom)[0] == self._find(self.top)[0]:
+            self.separated = True
 
 
 def run_realization(

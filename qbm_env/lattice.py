@@ -46,6 +46,8 @@ class Lattice:
         The bond broken at ``t = 0``.
     triangles : ndarray of int64, shape (n_triangles, 3)
         The three bonds of every elementary triangle.
+    triangle_gap : ndarray of int64, shape (n_triangles,)
+        The row ``r`` of a triangle lying between rows ``r`` and ``r + 1`` (mod ``H``).
     """
 
     width: int
@@ -60,6 +62,7 @@ class Lattice:
     breakable: np.ndarray
     seed_bond: int
     triangles: np.ndarray
+    triangle_gap: np.ndarray
 
     @property
     def n_nodes(self) -> int:
@@ -90,6 +93,45 @@ class Lattice:
         )
         m.sum_duplicates()
         return m
+
+    @functools.cached_property
+    def dual_edges(self) -> tuple[np.ndarray, np.ndarray]:
+        """The dual (honeycomb) edge of every bond, for the disconnection test.
+
+        Returns ``ends`` (n_bonds, 2) and ``winding`` (n_bonds,). Dual nodes are the
+        triangles, plus ``n_triangles`` (below row 0) and ``n_triangles + 1`` (above row
+        ``H-1``) for the free boundary. ``ends[b]`` are the two faces on either side of ``b``
+        (below, then above, for a horizontal bond); ``winding[b]`` is +1 where the dual edge
+        crosses row 0 of the periodic lattice upwards (a horizontal bond of row 0), else 0.
+        A bond on one triangle only is a grip-column edge (never breaks) or, free, a bond of
+        row 0 or ``H-1``. The grips are disconnected exactly when the broken bonds' dual edges
+        join the two outer faces (free) or close a cycle of non-zero winding (periodic).
+        """
+        n_t = len(self.triangles)
+        flat = self.triangles.ravel()
+        order = np.argsort(flat, kind="stable")
+        tri = np.repeat(np.arange(n_t), 3)[order]
+        first = np.searchsorted(flat[order], np.arange(self.n_bonds))
+        count = np.bincount(flat, minlength=self.n_bonds)
+        ends = np.full((self.n_bonds, 2), -1, dtype=np.int64)
+        has = count > 0
+        ends[has, 0] = tri[first[has]]
+        two = count == 2
+        ends[two, 1] = tri[first[two] + 1]
+        row = self.bonds[:, 0] // self.width
+        horizontal = self.bond_slot[self.bonds[:, 0], 0] == np.arange(self.n_bonds)
+        # order a horizontal bond's faces (below, above): the face below lies in gap row - 1
+        swap = two & horizontal & (self.triangle_gap[np.maximum(ends[:, 0], 0)] == row)
+        ends[swap] = ends[swap][:, ::-1]
+        one = count == 1
+        if self.boundary == "free":
+            ends[one & horizontal & (row == 0), 1] = ends[one & horizontal & (row == 0), 0]
+            ends[one & horizontal & (row == 0), 0] = n_t
+            ends[one & horizontal & (row == self.height - 1), 1] = n_t + 1
+        winding = np.zeros(self.n_bonds, dtype=np.int64)
+        if self.boundary == "periodic":
+            winding[horizontal & (row == 0)] = 1
+        return ends, winding
 
     @functools.cached_property
     def bond_midpoint(self) -> np.ndarray:
@@ -180,9 +222,11 @@ def build_lattice(width: int, height: int, boundary: str = "periodic") -> Lattic
         ]
     )
     tris = np.concatenate([up_tri, down_tri])
-    tris = tris[(tris >= 0).all(axis=1)]
+    gap = np.concatenate([r, r])
+    whole = (tris >= 0).all(axis=1)
+    tris, gap = tris[whole], gap[whole]
 
-    for arr in (node_pos, bonds, bond_slot, unit, seam_b, grip, breakable, tris):
+    for arr in (node_pos, bonds, bond_slot, unit, seam_b, grip, breakable, tris, gap):
         arr.setflags(write=False)
     return Lattice(
         width=W,
@@ -197,4 +241,5 @@ def build_lattice(width: int, height: int, boundary: str = "periodic") -> Lattic
         breakable=breakable,
         seed_bond=seed_bond,
         triangles=tris,
+        triangle_gap=gap,
     )

@@ -242,3 +242,26 @@ def test_bad_z_and_unknown_keys_rejected():
         QBMConfig.from_dict({"etta": 1.0})
     with pytest.raises(QBMConfigError, match="exactly one"):
         Simulation(cfg)
+
+
+@pytest.mark.parametrize("boundary", ["periodic", "free"])
+def test_dual_union_find_matches_graph_connectivity(boundary):
+    """The dual-lattice disconnection test agrees with a graph search after every cut."""
+    rng = np.random.default_rng(11)
+    for _ in range(25):
+        W = int(rng.integers(3, 10))
+        H = 2 * int(rng.integers(1, 6))
+        lat = build_lattice(W, H, boundary)
+        cut = dynamics._DualCut(lat)
+
+        class State:
+            lattice = lat
+            broken = np.zeros(lat.n_bonds, dtype=bool)
+
+        for b in rng.permutation(np.flatnonzero(lat.breakable)):
+            State.broken[b] = True
+            cut.cut(int(b))
+            assert cut.separated == (not _grips_connected(State)), (W, H, int(State.broken.sum()))
+            if cut.separated:
+                break
+        assert cut.separated
