@@ -27,7 +27,7 @@ import socket
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -212,7 +212,6 @@ def run_experiment(
     seeds: Sequence[int] | None = None,
     progress: bool = True,
     label: str = "qbm experiment",
-    on_line: Callable[[dict[str, Any]], None] | None = None,
 ) -> RunReport:
     """Compute every realization of every point that is not yet in ``out``.
 
@@ -234,8 +233,10 @@ def run_experiment(
         A Dask scheduler address (or a client): run on that cluster instead.
     resume : bool
         Skip realizations already in the results file (default); ``False`` starts afresh.
-    progress : bool
-        Show a progress bar on standard error.
+    seeds : sequence of int, optional
+        Run these seeds instead of ``0 .. n-1``.
+    progress, label : bool, str
+        Show a progress bar on standard error, with this label.
 
     Returns
     -------
@@ -271,8 +272,6 @@ def run_experiment(
                     store.append(result)
                     report.ran += 1
                     report.cpu_time += result["cpu_time"]
-                    if on_line is not None:
-                        on_line(result)
                 note = f"{point_label(point_params(QBMConfig.from_dict(task.config)))} "
                 note += f"seed {task.seed}"
                 if report.failed:
