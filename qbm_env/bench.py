@@ -167,7 +167,9 @@ def run_bench(
             if name == "direct":
                 continue
             row = rows[(name, knob)]
-            seconds, order, stop = _timed_run(cfg, int(seed), _RUNAWAY * ref.n_steps + 10)
+            # capped reference: run to breakdown (every run ends before all bonds are broken)
+            runaway = lattice.n_bonds if reference_steps else _RUNAWAY * ref.n_steps + 10
+            seconds, order, stop = _timed_run(cfg, int(seed), runaway)
             row.seconds += seconds
             row.steps += len(order) - 1
             row.runs += 1

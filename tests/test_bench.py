@@ -9,6 +9,7 @@ import pytest
 from qbm_env import bench
 from qbm_env.cli import main
 from qbm_env.config import QBMConfig
+from qbm_env.dynamics import Simulation
 
 
 @pytest.fixture(autouse=True)
@@ -40,7 +41,9 @@ def test_reference_cap_and_departure():
     assert rows[("direct", "-")]["steps"] == 5
     assert rows[("woodbury", "-")]["departures"] == [None]
     # the other solvers still run to breakdown
-    assert rows[("woodbury", "-")]["steps"] > 5
+    full = Simulation(cfg, seed=0).run()
+    assert rows[("woodbury", "-")]["steps"] == full.n_steps
+    assert rows[("woodbury", "-")]["stops"] == [full.stop_reason]
     assert bench._departure([1, 2, 3, 4], [1, 2, 5, 4], capped=False) == 2
     assert bench._departure([1, 2, 3], [1, 2, 3, 9], capped=True) is None
     assert bench._departure([1, 2, 3], [1, 2], capped=False) == 2
