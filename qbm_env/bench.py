@@ -52,6 +52,7 @@ class Reference:
     interfaces: list[np.ndarray]
     energies: list[np.ndarray]
     seconds: float
+    cpu_seconds: float
     n_steps: int
 
 
@@ -62,6 +63,7 @@ class Row:
     solver: str
     knob: str
     seconds: float = 0.0
+    cpu_seconds: float = 0.0
     steps: int = 0
     runs: int = 0
     max_error: float = 0.0
@@ -71,6 +73,10 @@ class Row:
     @property
     def ms_per_step(self) -> float:
         return 1e3 * self.seconds / max(1, self.steps)
+
+    @property
+    def cpu_ms_per_step(self) -> float:
+        return 1e3 * self.cpu_seconds / max(1, self.steps)
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
@@ -160,6 +166,7 @@ def run_bench(
         rd = rows.get(("direct", "-"))
         if rd is not None:
             rd.seconds += ref.seconds
+            rd.cpu_seconds += ref.cpu_seconds
             rd.steps += ref.n_steps
             rd.runs += 1
             rd.departures.append(None)
@@ -169,21 +176,25 @@ def run_bench(
             row = rows[(name, knob)]
             # capped reference: run to breakdown (every run ends before all bonds are broken)
             runaway = lattice.n_bonds if reference_steps else _RUNAWAY * ref.n_steps + 10
-            seconds, order, stop = _timed_run(cfg, int(seed), runaway)
+            seconds, cpu, order, stop = _timed_run(cfg, int(seed), runaway)
             row.seconds += seconds
+            row.cpu_seconds += cpu
             row.steps += len(order) - 1
             row.runs += 1
             row.stops.append(stop)
             row.departures.append(_departure(ref.order, order, reference_steps is not None))
             row.max_error = max(row.max_error, _replay_error(cfg, lattice, ref))
-    info["rows"] = [vars(r) | {"ms_per_step": r.ms_per_step} for r in rows.values()]
+    info["rows"] = [
+        vars(r) | {"ms_per_step": r.ms_per_step, "cpu_ms_per_step": r.cpu_ms_per_step}
+        for r in rows.values()
+    ]
     info["reference_steps"] = reference_steps
     return info
 
 
 def _reference_run(config: QBMConfig, seed: int, cap: int | None) -> Reference:
     cfg = config.replace(solver="direct", max_steps=cap if cap is not None else config.max_steps)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     sim = Simulation(cfg, seed=seed, track_interface_history=False)
     interfaces, energies = [], []
     while not sim.done:
@@ -191,15 +202,16 @@ def _reference_run(config: QBMConfig, seed: int, cap: int | None) -> Reference:
         interfaces.append(bonds)
         energies.append(sim.bond_energy(bonds))
         sim.step()
-    seconds = time.perf_counter() - t0
-    return Reference(seed, list(sim.order), interfaces, energies, seconds, sim.n_steps)
+    seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return Reference(seed, list(sim.order), interfaces, energies, seconds, cpu, sim.n_steps)
 
 
-def _timed_run(cfg: QBMConfig, seed: int, runaway: int) -> tuple[float, list[int], str]:
+def _timed_run(cfg: QBMConfig, seed: int, runaway: int) -> tuple[float, float, list[int], str]:
     cfg = cfg.replace(max_steps=runaway if cfg.max_steps is None else min(cfg.max_steps, runaway))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     sim = Simulation(cfg, seed=seed, track_interface_history=False).run()
-    return time.perf_counter() - t0, list(sim.order), str(sim.stop_reason)
+    seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return seconds, cpu, list(sim.order), str(sim.stop_reason)
 
 
 def _departure(ref: list[int], other: list[int], capped: bool) -> int | None:
@@ -248,13 +260,14 @@ def format_result(result: dict[str, Any]) -> str:
         )
     lines += [
         "",
-        "| solver | knob | ms/step | speed-up vs direct | max rel. energy error | departs at step |"
-        " steps/run |",
-        "|---|---|---:|---:|---:|---|---:|",
+        "| solver | knob | ms/step | CPU ms/step | speed-up vs direct | max rel. energy error |"
+        " departs at step | steps/run |",
+        "|---|---|---:|---:|---:|---:|---|---:|",
     ]
     for r in rows:
         speed = (
-            f"{direct['ms_per_step'] / r['ms_per_step']:.0f}x"
+            f"{direct['ms_per_step'] / r['ms_per_step']:.0f}x wall, "
+            f"{direct['cpu_ms_per_step'] / max(r['cpu_ms_per_step'], 1e-9):.0f}x CPU"
             if direct and r["ms_per_step"] > 0
             else "-"
         )
@@ -265,7 +278,8 @@ def format_result(result: dict[str, Any]) -> str:
             dep_s = ", ".join("never" if d is None else str(d) for d in dep)
         err = "0 (reference)" if r["solver"] == "direct" else f"{r['max_error']:.1e}"
         lines.append(
-            f"| {r['solver']} | {r['knob']} | {r['ms_per_step']:.2f} | {speed} | {err} | {dep_s} |"
+            f"| {r['solver']} | {r['knob']} | {r['ms_per_step']:.2f} | {r['cpu_ms_per_step']:.2f} |"
+            f" {speed} | {err} | {dep_s} |"
             f" {r['steps'] / max(1, r['runs']):.0f} |"
         )
     return "\n".join(lines)
