@@ -177,6 +177,7 @@ def test_factor_green_equals_periodic_table():
 
 
 def test_column_store_reset_keeps_exactness(monkeypatch):
+    """A new realization empties an outgrown column store; a run in progress stays exact."""
     monkeypatch.setattr(wb, "COLUMN_STORE_MAX_BYTES", 1)
     cfg = QBMConfig(width=14, height=12, boundary="free")
     lat = build_lattice(14, 12, "free")
@@ -187,6 +188,9 @@ def test_column_store_reset_keeps_exactness(monkeypatch):
         np.testing.assert_allclose(
             fast.bond_energy(), ref.bond_energy(), rtol=0, atol=TOL * ref.bond_energy().max()
         )
+        if ref.n_steps % 10 == 5:
+            WoodburySolver(lat, cfg, green=green)  # another realization starts: store emptied
+            assert green._n_slots == 1
         assert ref.step() == fast.step()
     assert fast.order == ref.order
 

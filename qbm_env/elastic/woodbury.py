@@ -67,8 +67,9 @@ from qbm_env.lattice import Lattice
 
 PIVOT_TOL = 1e-11
 TABLE_MAX_BYTES = 3 << 30
-# Column store of the factorised Green's function (free boundary): above this it is emptied
-# and refilled on demand, so that a long-lived process does not grow without bound.
+# Column store of the factorised Green's function (free boundary): when a new realization
+# starts and the store is above this, it is emptied (columns are refilled on demand), so that
+# a long-lived process does not grow without bound. A run never evicts its own columns.
 COLUMN_STORE_MAX_BYTES = 2 << 30
 TABLE_VERSION = 2
 _RHS_CHUNK = 64
@@ -93,6 +94,9 @@ class Green:
 
     def pairs(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:
         raise NotImplementedError
+
+    def start_realization(self) -> None:
+        """Called when a solver starts on this Green's function (a chance to trim memory)."""
 
     def from_source(self, p: np.ndarray, q: int) -> np.ndarray:
         """``pairs(p, [q] * len(p))``."""
@@ -196,7 +200,7 @@ class FactorGreen(Green):
     """``G`` column by column from a sparse factorisation of ``K0`` (any boundary).
 
     The response to a node is solved the first time the node is asked for as a source and
-    kept (2 solves per node); the store is emptied when it outgrows
+    kept (2 solves per node); a new realization empties the store when it has outgrown
     ``COLUMN_STORE_MAX_BYTES``.
     """
 
@@ -220,15 +224,15 @@ class FactorGreen(Green):
         self._cols = np.zeros((16, self.n_nodes, 2, 2))
         self._n_slots = 1
 
+    def start_realization(self) -> None:
+        with self._lock:
+            if self._n_slots * 32 * self.n_nodes > COLUMN_STORE_MAX_BYTES:
+                self._reset()
+
     def _ensure(self, q: np.ndarray) -> None:
         need = np.unique(q[self._slot[q] < 0])
         if not len(need):
             return
-        max_slots = max(16, COLUMN_STORE_MAX_BYTES // (32 * self.n_nodes))
-        if self._n_slots + len(need) > max_slots:
-            keep = np.unique(q)
-            self._reset()
-            need = keep[self._slot[keep] < 0]
         start = self._n_slots
         stop = start + len(need)
         if stop > len(self._cols):
@@ -409,6 +413,7 @@ class WoodburySolver(ElasticSolver):
     def __init__(self, lattice: Lattice, config: QBMConfig, green: Green | None = None) -> None:
         super().__init__(lattice, config)
         self.green = green if green is not None else green_for(lattice, config)
+        self.green.start_realization()
         self.alpha = float(config.alpha)
         self.beta = float(config.beta)
         self.n_comp = 1 if self.beta == 0 else 2
