@@ -50,8 +50,12 @@ Where ``G`` comes from:
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import functools
 import threading
 import time
+from collections.abc import Iterator
 from typing import ClassVar
 
 import numpy as np
@@ -107,6 +111,56 @@ class Green:
         raise NotImplementedError
 
 
+_BLAS_THREAD_API = (
+    ("scipy_openblas_set_num_threads64_", "scipy_openblas_get_num_threads64_"),
+    ("scipy_openblas_set_num_threads", "scipy_openblas_get_num_threads"),
+    ("openblas_set_num_threads", "openblas_get_num_threads"),
+)
+
+
+@functools.cache
+def _openblas_thread_controls() -> tuple[tuple[object, object], ...]:
+    """``(set, get)`` thread-count functions of every OpenBLAS loaded in this process."""
+    found = []
+    try:
+        with open("/proc/self/maps") as fh:
+            paths = {line.split()[-1] for line in fh if "openblas" in line.lower()}
+    except OSError:
+        return ()
+    for path in sorted(paths):
+        if ".so" not in path:
+            continue
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for set_name, get_name in _BLAS_THREAD_API:
+            if hasattr(lib, set_name) and hasattr(lib, get_name):
+                found.append((getattr(lib, set_name), getattr(lib, get_name)))
+                break
+    return tuple(found)
+
+
+@contextlib.contextmanager
+def _single_threaded_blas() -> Iterator[None]:
+    """Run the sparse triangular solves of SuperLU on one BLAS thread, then restore.
+
+    SuperLU's supernodal solves call multithreaded OpenBLAS; on a busy 2-core machine its
+    threads spin against the other jobs and building the 128x128 table took 5x longer
+    (41 s against 8.5 s measured). The setting is process-wide, so it is restored at once.
+    """
+    controls = _openblas_thread_controls()
+    saved = []
+    for set_fn, get_fn in controls:
+        saved.append((set_fn, int(get_fn())))  # type: ignore[operator]
+        set_fn(1)  # type: ignore[operator]
+    try:
+        yield
+    finally:
+        for set_fn, n in saved:
+            set_fn(n)  # type: ignore[operator]
+
+
 def _free_stiffness(
     lattice: Lattice, alpha: float, beta: float
 ) -> tuple[sp.csr_matrix, np.ndarray]:
@@ -125,13 +179,15 @@ def _grip_force(K: sp.csr_matrix, free: np.ndarray, u_grip: np.ndarray) -> np.nd
 
 def _factorise(K: sp.csr_matrix, free: np.ndarray) -> spla.SuperLU:
     # K0 restricted to the free dofs is symmetric positive definite (see the module doc).
-    return spla.splu(K[free][:, free].tocsc(), permc_spec="MMD_AT_PLUS_A")
+    with _single_threaded_blas():
+        return spla.splu(K[free][:, free].tocsc(), permc_spec="MMD_AT_PLUS_A")
 
 
 def _solve_refined(lu: spla.SuperLU, Kff: sp.csr_matrix, rhs: np.ndarray) -> np.ndarray:
     """``K0^-1 rhs`` with one step of iterative refinement (``G`` to full precision)."""
-    x = lu.solve(rhs)
-    x += lu.solve(rhs - Kff @ x)
+    with _single_threaded_blas():
+        x = lu.solve(rhs)
+        x += lu.solve(rhs - Kff @ x)
     return x
 
 
