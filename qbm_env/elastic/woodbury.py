@@ -564,9 +564,10 @@ class WoodburySolver(ElasticSolver):
             w = self._solve_w()
             U = self.u0[self._nodes[:T]].copy()
             if self._m:
-                # einsum, not BLAS gemv: a threaded gemv on a busy 2-core machine is several
-                # times slower than this single-threaded loop at these sizes.
-                U += np.einsum("rv,v->r", self._P[: 2 * T, : self._m], w).reshape(T, 2)
+                # one BLAS thread: a threaded gemv on a busy 2-core machine is several times
+                # slower at these sizes (and 20% faster than einsum's loop, measured)
+                with _single_threaded_blas():
+                    U += (self._P[: 2 * T, : self._m] @ w).reshape(T, 2)
             self._U = U
         return self._U
 
