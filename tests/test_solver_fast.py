@@ -287,3 +287,20 @@ def test_simulation_with_fast_solver_pickles(boundary):
     while not sim.done:
         assert sim.step() == clone.step()
     assert clone.order == sim.order
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("beta", [0.0, 0.5])
+def test_no_drift_over_a_whole_64x64_run(beta):
+    """After a whole run, every intact bond (not just the interface) matches a fresh solve."""
+    cfg = QBMConfig(width=64, height=64, beta=beta)
+    sim = Simulation(cfg, seed=7).run()
+    ref = DirectSolver(sim.lattice, cfg)
+    for b in sim.order:
+        ref.on_break(b)
+    bonds = np.flatnonzero(~sim.broken)
+    v_ref, v = ref.bond_energy(bonds), sim.solver.bond_energy(bonds)
+    scale = max(v_ref.max(), 1e-12 * sim.solver.energy0)
+    assert np.abs(v - v_ref).max() <= TOL * scale
+    if sim.stop_reason == "unloaded":
+        assert np.all(v < cfg.zero_energy)
