@@ -140,6 +140,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--solver", default="auto", help="elastic solver [auto]")
     parser.add_argument("--observation", default="interface", help="observation kind [interface]")
     parser.add_argument("--clock", default="cpu", help="cpu | wall [cpu]")
+    parser.add_argument("--capacity", type=int, default=None, help="interface slots [all]")
     args = parser.parse_args(argv)
     rows = bench(
         args.sizes,
@@ -147,7 +148,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         seed=args.seed,
         repeats=args.repeats,
         solver=args.solver,
-        env_options={"observation": args.observation},
+        env_options={"observation": args.observation, "capacity": args.capacity},
         clock=args.clock,
     )
     print(table(rows))

@@ -279,6 +279,20 @@ def test_docstring_table_matches_the_spaces():
     assert seen == set(envs["interface"].observation_space.spaces)
 
 
+def test_readme_observation_table_is_the_docstring_one():
+    from pathlib import Path
+
+    def rows(text):
+        return re.findall(r"^\s*(\| (?:interface|image|candidates) \| \S+ \| \(.*)$", text, re.M)
+
+    root = Path(__file__).resolve().parents[1]
+    docs = [p for p in (root / "docs" / "env.md", root / "README.md") if p.exists()]
+    texts = [p.read_text() for p in docs if "| interface | log_energy |" in p.read_text()]
+    assert texts, "the observation table is in neither docs/env.md nor README.md"
+    for text in texts:
+        assert [r.strip() for r in rows(text)] == [r.strip() for r in rows(QBMEnv.__doc__)]
+
+
 def test_zero_energy_bonds_are_finite_flagged_and_masked():
     # beta = 0: the run ends unloaded, every interface bond stress-free.
     env = make(beta=0.0)
