@@ -11,6 +11,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -315,6 +316,68 @@ def test_killed_run_resumes_with_nothing_lost_or_duplicated(tmp_path):
     for ln in final[::7]:
         config = QBMConfig(width=20, height=20, eta=ln["params"]["eta"])
         assert ln["broken"] == Simulation(config, seed=ln["seed"]).run().order
+
+
+def _children(pid):
+    path = Path(f"/proc/{pid}/task/{pid}/children")
+    return [int(c) for c in path.read_text().split()] if path.exists() else []
+
+
+def _alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    stat = Path(f"/proc/{pid}/stat")
+    return not (stat.exists() and stat.read_text().split()[2] == "Z")
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_the_workers_without_finishing_their_realizations(tmp_path):
+    # A fast point and one that takes many minutes with the direct solver: after the first
+    # line, both workers are busy on the slow one; Ctrl-C must end the run and its workers
+    # at once, writing nothing more.
+    out = tmp_path / "exp"
+    code = (
+        "import sys\n"
+        "from qbm_env.experiment.runner import run_experiment\n"
+        "from qbm_env.config import QBMConfig\n"
+        "slow = QBMConfig(width=96, height=96, eta=0.2, solver='direct')\n"
+        "fast = QBMConfig(width=8, height=8)\n"
+        "if __name__ == '__main__':\n"
+        "    try:\n"
+        f"        run_experiment([slow, fast], 2, {str(out)!r}, workers=2, progress=False)\n"
+        "    except KeyboardInterrupt:\n"
+        "        sys.exit(130)\n"
+    )
+    script = tmp_path / "run.py"
+    script.write_text(code)
+    proc = subprocess.Popen([sys.executable, str(script)], start_new_session=True)
+    path = out / RESULTS_NAME
+    workers = []
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None:
+            if path.exists() and path.read_bytes().count(b"\n") >= 1:
+                break
+            time.sleep(0.05)
+        time.sleep(1.0)
+        workers = [c for c in _children(proc.pid) if c != proc.pid]
+        proc.send_signal(signal.SIGINT)  # the parent only, as a terminal's Ctrl-C is not
+        assert proc.wait(timeout=60) == 130
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and any(_alive(w) for w in workers):
+            time.sleep(0.1)
+        assert not any(_alive(w) for w in workers)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        for w in workers:
+            if _alive(w):
+                os.kill(w, signal.SIGKILL)
+    lines = read_lines(path)
+    assert [ln["params"]["width"] for ln in lines] == [8]
 
 
 # ------------------------------------------------------------------ summaries

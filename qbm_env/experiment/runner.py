@@ -320,9 +320,27 @@ def _execute(
             error = fut.exception()
             yield futures[fut], (error if error is not None else fut.result())
     except BaseException:  # interrupted, or the consumer stopped: do not wait for the rest
-        pool.shutdown(wait=False, cancel_futures=True)
+        _stop_pool(pool)
         raise
     pool.shutdown(wait=True)
+
+
+def _stop_pool(pool: ProcessPoolExecutor) -> None:
+    """Cancel what is queued and end the workers now, without finishing running tasks.
+
+    ``shutdown(wait=False)`` alone would leave the interpreter's exit hook waiting for the
+    realizations in progress (minutes on a large lattice); their results are not wanted,
+    since nothing is written for an unfinished realization and a resumed run redoes it.
+    ``ProcessPoolExecutor`` has no public way to stop its workers before Python 3.14, hence
+    its ``_processes`` table.
+    """
+    processes = list(getattr(pool, "_processes", {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in processes:
+        if proc.is_alive():
+            proc.terminate()
+    for proc in processes:
+        proc.join(timeout=5)
 
 
 @contextlib.contextmanager
