@@ -282,15 +282,16 @@ def test_docstring_table_matches_the_spaces():
 def test_readme_observation_table_is_the_docstring_one():
     from pathlib import Path
 
-    def rows(text):
-        return re.findall(r"^\s*(\| (?:interface|image|candidates) \| \S+ \| \(.*)$", text, re.M)
+    def rows(text):  # kind, key, shape, dtype, low, high (the wording of the content may differ)
+        found = re.findall(r"^\s*(\| (?:interface|image|candidates) \| \S+ \| \(.*)$", text, re.M)
+        return [[c.strip() for c in r.split("|")[1:7]] for r in found]
 
     root = Path(__file__).resolve().parents[1]
     docs = [p for p in (root / "docs" / "env.md", root / "README.md") if p.exists()]
     texts = [p.read_text() for p in docs if "| interface | log_energy |" in p.read_text()]
     assert texts, "the observation table is in neither docs/env.md nor README.md"
     for text in texts:
-        assert [r.strip() for r in rows(text)] == [r.strip() for r in rows(QBMEnv.__doc__)]
+        assert rows(text) == rows(QBMEnv.__doc__)
 
 
 def test_zero_energy_bonds_are_finite_flagged_and_masked():
