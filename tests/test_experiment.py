@@ -363,6 +363,8 @@ def test_ctrl_c_stops_the_workers_without_finishing_their_realizations(tmp_path)
             time.sleep(0.05)
         time.sleep(1.0)
         workers = [c for c in _children(proc.pid) if c != proc.pid]
+        if Path(f"/proc/{proc.pid}/task/{proc.pid}/children").exists():
+            assert len(workers) >= 2  # the two pool workers (and the resource tracker)
         proc.send_signal(signal.SIGINT)  # the parent only, as a terminal's Ctrl-C is not
         assert proc.wait(timeout=60) == 130
         deadline = time.monotonic() + 10
