@@ -85,6 +85,12 @@ def train(
 
     torch.set_num_threads(torch_threads)
     observation = observation or ("interface" if algo == "maskable_ppo" else "candidates")
+    if observation == "image" and min(config.width, config.height) < 12:
+        # SB3 takes the smallest of the three image dimensions for the channels.
+        raise ValueError(
+            f"observation='image' needs width and height >= 12 (the 12 channels must be the "
+            f"smallest dimension for SB3), got {config.width}x{config.height}"
+        )
     run = Path(run_dir)
     (run / "monitor").mkdir(parents=True, exist_ok=True)
     env_options: dict[str, Any] = {"observation": observation, "reward": reward, "metrics": ()}

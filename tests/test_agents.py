@@ -163,9 +163,20 @@ def test_train_plain_ppo_on_the_compact_kind(tmp_path):
     assert rows[0]["policy"] == "ppo:candidates"
 
 
-def test_train_rejects_unknown_algorithms(tmp_path):
+@pytest.mark.slow
+def test_train_maskable_ppo_on_the_image_kind(tmp_path):
+    config = QBMConfig(width=12, height=12)
+    path = train(config, tmp_path, observation="image", timesteps=64, n_steps=32, batch_size=16)
+    policy = make_policy(f"sb3:{path}")
+    assert policy.env_options == {"observation": "image"}
+    episode(policy, 0, config, **policy.env_options)
+
+
+def test_train_rejects_unknown_algorithms_and_small_images(tmp_path):
     with pytest.raises(ValueError, match="maskable_ppo"):
         train(SMALL, tmp_path, algo="dqn")
+    with pytest.raises(ValueError, match="12"):
+        train(QBMConfig(width=8, height=8), tmp_path, observation="image")
 
 
 def test_bench_env_table():
