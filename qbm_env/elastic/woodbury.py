@@ -658,9 +658,12 @@ class WoodburySolver(ElasticSolver):
         e = np.zeros((new_cap, 2))
         e[:cap] = self._var_e
         self._var_e = e
+        used = self._m * (self._m + 1) // 2
         L = np.zeros(new_cap * (new_cap + 1) // 2)
-        L[: len(self._L)] = self._L
+        L[:used] = self._L[:used]
         self._L = L
+        # copy only the filled block: the rest of a fresh np.zeros is never touched
+        rows = 2 * self._n_tracked
         P = np.zeros((self._P.shape[0], new_cap))
-        P[:, :cap] = self._P
+        P[:rows, : self._m] = self._P[:rows, : self._m]
         self._P = P
