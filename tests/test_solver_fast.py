@@ -304,3 +304,25 @@ def test_no_drift_over_a_whole_64x64_run(beta):
     assert np.abs(v - v_ref).max() <= TOL * scale
     if sim.stop_reason == "unloaded":
         assert np.all(v < cfg.zero_energy)
+
+
+def test_single_threaded_blas_restores_thread_count():
+    import threading
+
+    controls = wb._openblas_thread_controls()
+    before = [int(get()) for _, get in controls]
+
+    seen = []
+
+    def work():
+        for _ in range(200):
+            with wb._single_threaded_blas(), wb._single_threaded_blas():
+                seen.append(all(int(get()) == 1 for _, get in controls))
+
+    threads = [threading.Thread(target=work) for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(seen) == 800 and all(seen)
+    assert [int(get()) for _, get in controls] == before

@@ -141,24 +141,36 @@ def _openblas_thread_controls() -> tuple[tuple[object, object], ...]:
     return tuple(found)
 
 
+_BLAS_LOCK = threading.Lock()
+_blas_users = 0
+_blas_saved: list[tuple[object, int]] = []
+
+
 @contextlib.contextmanager
 def _single_threaded_blas() -> Iterator[None]:
-    """Run the sparse triangular solves of SuperLU on one BLAS thread, then restore.
+    """Run BLAS on one thread inside the block, then restore the previous thread count.
 
-    SuperLU's supernodal solves call multithreaded OpenBLAS; on a busy 2-core machine its
-    threads spin against the other jobs and building the 128x128 table took 5x longer
-    (41 s against 8.5 s measured). The setting is process-wide, so it is restored at once.
+    SuperLU's supernodal solves and numpy's gemv call multithreaded OpenBLAS; on a busy
+    2-core machine its threads spin against the other jobs (building the 128x128 table took
+    41 s against 8.5 s single-threaded, measured). The setting is process-wide, so nested
+    and concurrent blocks share one save/restore (the count of users in ``_blas_users``).
     """
-    controls = _openblas_thread_controls()
-    saved = []
-    for set_fn, get_fn in controls:
-        saved.append((set_fn, int(get_fn())))  # type: ignore[operator]
-        set_fn(1)  # type: ignore[operator]
+    global _blas_users
+    with _BLAS_LOCK:
+        if _blas_users == 0:
+            _blas_saved.clear()
+            for set_fn, get_fn in _openblas_thread_controls():
+                _blas_saved.append((set_fn, int(get_fn())))  # type: ignore[operator]
+                set_fn(1)  # type: ignore[operator]
+        _blas_users += 1
     try:
         yield
     finally:
-        for set_fn, n in saved:
-            set_fn(n)  # type: ignore[operator]
+        with _BLAS_LOCK:
+            _blas_users -= 1
+            if _blas_users == 0:
+                for set_fn, n in _blas_saved:
+                    set_fn(n)  # type: ignore[operator]
 
 
 def _free_stiffness(
