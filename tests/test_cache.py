@@ -83,6 +83,16 @@ def test_damaged_entry_is_detected_and_rebuilt(tmp_path, damage):
     np.testing.assert_array_equal(again, good)
 
 
+def test_stale_temporary_of_a_killed_builder_is_removed(tmp_path):
+    tmp_path.mkdir(exist_ok=True)
+    stale = tmp_path / ".e.abc123.npy.tmp"
+    stale.write_bytes(b"half a table")
+    other = tmp_path / ".other.abc123.npy.tmp"
+    other.write_bytes(b"another entry's build")
+    entry(tmp_path)
+    assert not stale.exists() and other.exists()
+
+
 def test_key_shape_and_dtype_are_checked(tmp_path):
     entry(tmp_path)
     assert cache.load_entry(tmp_path, "e", {"kind": "test", "n": 4}, SHAPE, "float64") is None

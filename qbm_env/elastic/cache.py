@@ -130,6 +130,11 @@ def load_or_build(
         arr = load_entry(directory, name, key, shape, dtype)
         if arr is not None:
             return arr, False
+        # Every writer of this entry holds the lock, so a temporary file of it seen now was
+        # left by a builder that was killed: remove it.
+        for stale in directory.glob(f".{name}.*.tmp"):
+            with contextlib.suppress(OSError):
+                stale.unlink()
         _write_entry(directory, name, key, shape, dtype, build)
         arr = load_entry(directory, name, key, shape, dtype)
     if arr is None:
