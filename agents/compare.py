@@ -4,13 +4,15 @@
 --height 32 --out runs/compare32`` prints a Markdown table (mean +- standard error over the
 seeds of D_f, chemical path length, backbone size, bonds to breakdown, log strength and
 return) and saves ``compare.md``, ``compare.csv``, ``episodes.csv`` (one row per episode) and
-``cracks.png`` (the crack of the first seed for every policy, side by side).
+``cracks.png`` (the crack of the first seed for every policy, side by side); while it runs,
+``episodes.jsonl`` gets one line per finished episode.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import json
 import math
 import sys
 from collections.abc import Callable, Sequence
@@ -94,7 +96,8 @@ def compare(
 ) -> list[dict[str, Any]]:
     """Every policy (by spec, see :func:`agents.policies.make_policy`) on every seed.
 
-    Returns one record per episode, ordered by policy then seed.
+    Returns one record per episode, ordered by policy then seed; ``progress(record)`` is
+    called as each one completes.
     """
     options = dict(env_options or {})
     if "metrics" not in options:
@@ -248,7 +251,14 @@ def run_from_args(args: argparse.Namespace) -> int:
     seeds = parse_seeds(args.seeds)
     out = Path(args.out)
 
+    out.mkdir(parents=True, exist_ok=True)
+    log = out / "episodes.jsonl"
+    log.write_text("")
+
     def progress(rec: dict[str, Any]) -> None:
+        # One JSON line per finished episode, so a long run that is stopped keeps its work.
+        with open(log, "a") as fh:
+            fh.write(json.dumps({k: v for k, v in rec.items() if k != "broken"}) + "\n")
         print(
             f"  {rec['policy']:>20} seed {rec['seed']:>4}: {rec['n_broken']} bonds, "
             f"return {rec['return']:.3f}",

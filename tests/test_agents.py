@@ -110,6 +110,10 @@ def test_compare_command_writes_tables_and_figure(tmp_path, capsys):
     assert "| extremal | 2 |" in printed and "bonds to breakdown" in printed
     for name in ("compare.md", "compare.csv", "episodes.csv", "cracks.png"):
         assert (out / name).stat().st_size > 0
+    lines = (out / "episodes.jsonl").read_text().splitlines()
+    assert sorted((json.loads(x)["policy"], json.loads(x)["seed"]) for x in lines) == [
+        ("extremal", 0), ("extremal", 1), ("thermal:0.5", 0), ("thermal:0.5", 1)
+    ]  # fmt: skip
     with open(out / "compare.csv") as fh:
         rows = list(csv.DictReader(fh))
     assert [r["policy"] for r in rows] == ["extremal", "thermal:0.5"]
