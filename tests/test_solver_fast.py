@@ -159,7 +159,11 @@ def test_random_broken_sets_match_direct(
     rng = np.random.default_rng(seed)
     breakable = np.flatnonzero(lat.breakable)
     broken = rng.permutation(breakable)[: int(fraction * len(breakable))]
-    green = wb.FactorGreen(lat, cfg.alpha, cfg.beta) if seed % 2 else None
+    green: wb.Green | None = None
+    if seed % 3 == 1:
+        green = wb.FactorGreen(lat, cfg.alpha, cfg.beta)
+    elif seed % 3 == 2 and boundary == "periodic":
+        green = wb.LazyPeriodicGreen(lat, cfg.alpha, cfg.beta)
     _compare_all(lat, cfg, broken, green=green)
 
 
@@ -206,6 +210,100 @@ def test_large_periodic_falls_back_to_factorisation(monkeypatch):
         s.on_break(lat.seed_bond)
     b = np.arange(lat.n_bonds)
     np.testing.assert_allclose(solver.bond_energy(b), ref.bond_energy(b), atol=1e-14)
+
+
+def _lazy_green(lat, cfg, monkeypatch):
+    """The Green's function green_for() gives above the table limit (forced on a small lattice)."""
+    monkeypatch.setattr(wb, "TABLE_MAX_BYTES", 0)
+    wb.clear_memory_cache()
+    try:
+        green = wb.green_for(lat, cfg)
+    finally:
+        wb.clear_memory_cache()
+    assert not wb.uses_table(lat)
+    assert isinstance(green, wb.LazyPeriodicGreen)
+    return green
+
+
+@pytest.mark.parametrize(("width", "height", "beta"), [(8, 6, 0.5), (9, 4, 0.0), (7, 8, 5.0)])
+def test_lazy_periodic_green_equals_table(width, height, beta, monkeypatch):
+    """Every node pair, both forms (pairs and from_source), against the full table."""
+    lat = build_lattice(width, height, "periodic")
+    cfg = QBMConfig(width=width, height=height, beta=beta)
+    table = wb.green_for(lat, cfg)
+    assert isinstance(table, wb.PeriodicGreen)
+    lazy = _lazy_green(lat, cfg, monkeypatch)
+    # a few scattered sources first: the store fills out of order
+    first = np.array([3 * width + 2, width - 2, 2 * width + 1])
+    p = np.arange(lat.n_nodes)
+    for q in first:
+        ref = table.from_source(p, int(q))
+        np.testing.assert_allclose(lazy.from_source(p, int(q)), ref, rtol=0, atol=1e-14)
+    pp, qq = np.meshgrid(p, p, indexing="ij")
+    a, b = table.pairs(pp.ravel(), qq.ravel()), lazy.pairs(pp.ravel(), qq.ravel())
+    np.testing.assert_allclose(b, a, rtol=0, atol=1e-14 * np.abs(a).max())
+    # one response per interior column of row 0, each solved once
+    assert lazy.n_solved_sources == lazy.n_stored_sources == width - 2
+    np.testing.assert_allclose(
+        lazy.intact_displacement(WoodburySolver(lat, cfg).u_grip),
+        table.intact_displacement(WoodburySolver(lat, cfg).u_grip),
+        rtol=0,
+        atol=1e-14,
+    )
+
+
+def test_lazy_periodic_green_solves_only_columns_it_needs(monkeypatch):
+    """A source in any row of column c (or its mirror) needs the row-0 response of one column."""
+    lat = build_lattice(12, 10, "periodic")
+    cfg = QBMConfig(width=12, height=10)
+    lazy = _lazy_green(lat, cfg, monkeypatch)
+    p = np.arange(lat.n_nodes)
+    # column 4 in even rows and its mirror 12 - 1 - 4 = 7 in odd rows: all row-0 column 4
+    sources = [r * 12 + (4 if r % 2 == 0 else 7) for r in range(10)]
+    for q in sources:
+        lazy.from_source(p, q)
+    assert lazy.n_solved_sources == 1
+    lazy.pairs(p[:3], np.array([5, 0, 12 + 11]))  # column 5, two grip nodes (zero response)
+    assert lazy.n_solved_sources == 2
+    with pytest.raises(ValueError, match="periodic"):
+        wb.LazyPeriodicGreen(build_lattice(8, 6, "free"), 1.0, 0.5)
+
+
+@pytest.mark.parametrize(
+    ("width", "height", "beta", "eta", "seed"),
+    [(12, 12, 0.5, 1.0, 0), (20, 16, 0.0, 0.5, 1), (16, 20, 5.0, 3.0, 2), (32, 32, 0.5, 1.0, 3)],
+)
+def test_lazy_periodic_same_break_sequence_as_direct(width, height, beta, eta, seed, monkeypatch):
+    """Above the table limit (forced): the run to breakdown equals the direct solver's."""
+    monkeypatch.setattr(wb, "TABLE_MAX_BYTES", 0)
+    wb.clear_memory_cache()
+    try:
+        cfg = QBMConfig(width=width, height=height, beta=beta, eta=eta)
+        ref, fast, worst = lockstep(cfg, seed)
+        assert isinstance(fast.solver.green, wb.LazyPeriodicGreen)
+        assert worst <= TOL
+        assert fast.solver.green.n_solved_sources <= width - 2
+    finally:
+        wb.clear_memory_cache()
+
+
+def test_lazy_periodic_store_reset_keeps_exactness(monkeypatch):
+    """A new realization empties an outgrown store of row-0 responses; runs stay exact."""
+    monkeypatch.setattr(wb, "COLUMN_STORE_MAX_BYTES", 1)
+    cfg = QBMConfig(width=14, height=12)
+    lat = build_lattice(14, 12, "periodic")
+    green = wb.LazyPeriodicGreen(lat, cfg.alpha, cfg.beta)
+    ref = Simulation(cfg.replace(solver="direct"), seed=4)
+    fast = Simulation(cfg, seed=4, solver=WoodburySolver(lat, cfg, green=green))
+    while not ref.done:
+        np.testing.assert_allclose(
+            fast.bond_energy(), ref.bond_energy(), rtol=0, atol=TOL * ref.bond_energy().max()
+        )
+        if ref.n_steps % 10 == 5:
+            WoodburySolver(lat, cfg, green=green)  # another realization starts: store emptied
+            assert green.n_stored_sources == 0
+        assert ref.step() == fast.step()
+    assert fast.order == ref.order
 
 
 def test_make_solver_names():

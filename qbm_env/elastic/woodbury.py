@@ -43,9 +43,13 @@ Where ``G`` comes from:
   the disorder, the grips or the strain; it is built once per geometry and
   ``(alpha, beta)`` and kept in the on-disk cache (:mod:`qbm_env.elastic.cache`), shared
   by every realization and process;
-- free boundary (no such symmetry), or a periodic table larger than ``TABLE_MAX_BYTES``:
-  ``K0`` is factorised once per process and the response to a node is solved for the first
-  time that node joins the crack.
+- periodic boundary with a table larger than ``TABLE_MAX_BYTES``: ``K0`` is factorised
+  once per process and the response to a source in row 0, column ``c`` is solved the first
+  time any node that the symmetries map onto it is asked for; every other entry follows
+  from those columns as from the table. A crack grows a few dozen columns wide, so a few
+  dozen row-0 columns serve it, however many nodes it has;
+- free boundary (no such symmetry): ``K0`` is factorised once per process and the response
+  to a node is solved for the first time that node joins the crack.
 """
 
 from __future__ import annotations
@@ -71,9 +75,10 @@ from qbm_env.lattice import Lattice
 
 PIVOT_TOL = 1e-11
 TABLE_MAX_BYTES = 3 << 30
-# Column store of the factorised Green's function (free boundary): when a new realization
-# starts and the store is above this, it is emptied (columns are refilled on demand), so that
-# a long-lived process does not grow without bound. A run never evicts its own columns.
+# Column store of the factorised Green's function (free boundary; periodic above the table
+# limit): when a new realization starts and the store is above this, it is emptied (columns
+# are refilled on demand), so that a long-lived process does not grow without bound. A run
+# never evicts its own columns.
 COLUMN_STORE_MAX_BYTES = 2 << 30
 TABLE_VERSION = 2
 _RHS_CHUNK = 64
@@ -203,6 +208,57 @@ def _solve_refined(lu: spla.SuperLU, Kff: sp.csr_matrix, rhs: np.ndarray) -> np.
     return x
 
 
+def _node_responses(
+    lu: spla.SuperLU,
+    Kff: sp.csr_matrix,
+    free: np.ndarray,
+    free_pos: np.ndarray,
+    nodes: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """Fill ``out[k, p, a, b]``: displacement ``a`` of node ``p``, unit force ``b`` on ``nodes[k]``.
+
+    ``nodes`` are free (non-grip) nodes; the solves go in chunks of ``_RHS_CHUNK`` columns.
+    """
+    n_nodes = out.shape[1]
+    per = _RHS_CHUNK // 2
+    for lo in range(0, len(nodes), per):
+        chunk = nodes[lo : lo + per]
+        rhs = np.zeros((len(free), 2 * len(chunk)))
+        for b in range(2):
+            rhs[free_pos[2 * chunk + b], 2 * np.arange(len(chunk)) + b] = 1.0
+        x = _solve_refined(lu, Kff, rhs)
+        full = np.zeros((2 * n_nodes, 2 * len(chunk)))
+        full[free] = x
+        # full[2p + a, 2k + b] -> out[k, p, a, b]
+        out[lo : lo + len(chunk)] = full.reshape(n_nodes, 2, len(chunk), 2).transpose(2, 0, 1, 3)
+
+
+def _row0_image(
+    width: int, height: int, p: np.ndarray, q: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Map ``G(p, q)`` onto a source in row 0 by the two-row shift and the glide.
+
+    Returns ``(src, tgt, odd)``: ``G(p, q) = F G(tgt, src) F`` with ``src`` the column of the
+    row-0 source (= its node index), ``tgt`` the image of ``p``, and ``F = diag(-1, 1)``
+    where ``odd`` (an odd source row: the glide mirrors ``x``), else the identity.
+    """
+    rq, cq = np.divmod(q, width)
+    rp, cp = np.divmod(p, width)
+    odd = (rq & 1).astype(bool)
+    src = np.where(odd, width - 1 - cq, cq)
+    tgt = ((rp - rq) % height) * width + np.where(odd, width - 1 - cp, cp)
+    return src, tgt, odd
+
+
+def _flip_xy(out: np.ndarray, odd: np.ndarray) -> np.ndarray:
+    """Apply ``F . F`` (``F = diag(-1, 1)`` where ``odd``): negate the ``xy`` couplings."""
+    flip = np.where(odd, -1.0, 1.0)
+    out[:, 0, 1] *= flip
+    out[:, 1, 0] *= flip
+    return out
+
+
 class PeriodicGreen(Green):
     """``G`` of the periodic lattice from the table of responses to the nodes of row 0.
 
@@ -224,17 +280,8 @@ class PeriodicGreen(Green):
         self._K = stiffness
 
     def pairs(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:
-        W = self.width
-        rq, cq = np.divmod(q, W)
-        rp, cp = np.divmod(p, W)
-        odd = (rq & 1).astype(bool)
-        src = np.where(odd, W - 1 - cq, cq)
-        tgt = ((rp - rq) % self.height) * W + np.where(odd, W - 1 - cp, cp)
-        out = self.table[src, tgt]
-        flip = np.where(odd, -1.0, 1.0)
-        out[:, 0, 1] *= flip
-        out[:, 1, 0] *= flip
-        return out
+        src, tgt, odd = _row0_image(self.width, self.height, p, q)
+        return _flip_xy(self.table[src, tgt], odd)
 
     def from_source(self, p: np.ndarray, q: int) -> np.ndarray:
         W = self.width
@@ -283,6 +330,7 @@ class FactorGreen(Green):
         self._free_pos = np.full(2 * lattice.n_nodes, -1, dtype=np.int64)
         self._free_pos[free] = np.arange(len(free))
         self._lock = threading.Lock()
+        self.n_solved_sources = 0  # responses solved over the object's life (2 solves each)
         self._reset()
 
     def _reset(self) -> None:
@@ -307,19 +355,17 @@ class FactorGreen(Green):
             grown = np.zeros((max(stop, 2 * len(self._cols)), self.n_nodes, 2, 2))
             grown[:start] = self._cols[:start]
             self._cols = grown
-        for lo in range(0, len(need), _RHS_CHUNK // 2):
-            nodes = need[lo : lo + _RHS_CHUNK // 2]
-            rhs = np.zeros((len(self._free), 2 * len(nodes)))
-            for b in range(2):
-                rhs[self._free_pos[2 * nodes + b], 2 * np.arange(len(nodes)) + b] = 1.0
-            x = _solve_refined(self._lu, self._Kff, rhs)
-            full = np.zeros((2 * self.n_nodes, 2 * len(nodes)))
-            full[self._free] = x
-            # full[2p + a, 2k + b] -> cols[slot k, p, a, b]
-            blk = full.reshape(self.n_nodes, 2, len(nodes), 2).transpose(2, 0, 1, 3)
-            self._cols[start + lo : start + lo + len(nodes)] = blk
+        _node_responses(
+            self._lu, self._Kff, self._free, self._free_pos, need, self._cols[start:stop]
+        )
         self._slot[need] = np.arange(start, stop)
         self._n_slots = stop
+        self.n_solved_sources += len(need)
+
+    @property
+    def n_stored_sources(self) -> int:
+        """Source nodes whose response is held now (grip sources, all zero, not counted)."""
+        return self._n_slots - 1
 
     def pairs(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:
         with self._lock:
@@ -339,6 +385,34 @@ class FactorGreen(Green):
         return u.reshape(-1, 2)
 
 
+class LazyPeriodicGreen(FactorGreen):
+    """``G`` of a periodic lattice from row-0 responses solved on demand (no table).
+
+    The same symmetries as :class:`PeriodicGreen` map every source onto a source in row 0;
+    the response to the row-0 source in column ``c`` (node ``c``) is solved from the
+    factorisation the first time a node mapped onto it is asked for, and kept in
+    :class:`FactorGreen`'s store (trimmed by a new realization above
+    ``COLUMN_STORE_MAX_BYTES``). For lattices whose full table exceeds ``TABLE_MAX_BYTES``.
+    """
+
+    def __init__(self, lattice: Lattice, alpha: float, beta: float) -> None:
+        if lattice.boundary != "periodic" or lattice.height % 2:
+            raise ValueError(
+                f"LazyPeriodicGreen needs a periodic lattice of even height, got boundary="
+                f"{lattice.boundary!r}, height={lattice.height}"
+            )
+        super().__init__(lattice, alpha, beta)
+        self.width = lattice.width
+        self.height = lattice.height
+
+    def pairs(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:
+        src, tgt, odd = _row0_image(self.width, self.height, p, q)
+        return _flip_xy(super().pairs(tgt, src), odd)
+
+    def from_source(self, p: np.ndarray, q: int) -> np.ndarray:
+        return self.pairs(p, np.full(len(p), q, dtype=np.int64))
+
+
 def build_periodic_table(lattice: Lattice, alpha: float, beta: float, out: np.ndarray) -> None:
     """Fill ``out`` (W, n_nodes, 2, 2) with the responses to unit forces on row 0."""
     K, free = _free_stiffness(lattice, alpha, beta)
@@ -349,16 +423,8 @@ def build_periodic_table(lattice: Lattice, alpha: float, beta: float, out: np.nd
     W = lattice.width
     sources = np.flatnonzero(lattice.grip[:W] == 0)
     out[...] = 0.0
-    per = _RHS_CHUNK // 2
-    for lo in range(0, len(sources), per):
-        nodes = sources[lo : lo + per]
-        rhs = np.zeros((len(free), 2 * len(nodes)))
-        for b in range(2):
-            rhs[free_pos[2 * nodes + b], 2 * np.arange(len(nodes)) + b] = 1.0
-        x = _solve_refined(lu, Kff, rhs)
-        full = np.zeros((2 * lattice.n_nodes, 2 * len(nodes)))
-        full[free] = x
-        out[nodes] = full.reshape(lattice.n_nodes, 2, len(nodes), 2).transpose(2, 0, 1, 3)
+    # the row-0 sources are a contiguous run of columns (all but the two grip columns)
+    _node_responses(lu, Kff, free, free_pos, sources, out[sources[0] : sources[-1] + 1])
 
 
 def table_key(lattice: Lattice, alpha: float, beta: float) -> dict[str, object]:
@@ -400,8 +466,10 @@ def _restore_green(
 def green_for(lattice: Lattice, config: QBMConfig) -> Green:
     """The (process-wide shared) Green's function for a lattice and ``(alpha, beta)``.
 
-    Periodic lattices whose table fits ``TABLE_MAX_BYTES`` use the on-disk cache; the
-    others a factorisation made once per process.
+    Periodic lattices whose table fits ``TABLE_MAX_BYTES`` use the on-disk cache, larger
+    periodic ones row-0 responses solved on demand (:class:`LazyPeriodicGreen`), free ones
+    node responses solved on demand (:class:`FactorGreen`); both from a factorisation made
+    once per process.
     """
     use_table = uses_table(lattice)
     folder = cache_dir(config.cache_dir) if use_table else None
@@ -435,7 +503,8 @@ def green_for(lattice: Lattice, config: QBMConfig) -> Green:
             green = PeriodicGreen(lattice, table, K)
             LAST_BUILD.update(seconds=time.perf_counter() - t0, built=float(built))
         else:
-            green = FactorGreen(lattice, config.alpha, config.beta)
+            lazy = lattice.boundary == "periodic"
+            green = (LazyPeriodicGreen if lazy else FactorGreen)(lattice, config.alpha, config.beta)
             LAST_BUILD.update(seconds=time.perf_counter() - t0, built=1.0)
         green.origin = (
             lattice.width,
