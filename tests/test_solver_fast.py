@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from qbm_env.config import QBMConfig
 from qbm_env.dynamics import Simulation
-from qbm_env.elastic import CGSolver, DirectSolver, WoodburySolver, make_solver
+from qbm_env.elastic import AutoSolver, CGSolver, DirectSolver, WoodburySolver, make_solver
 from qbm_env.elastic import woodbury as wb
 from qbm_env.lattice import build_lattice
 
@@ -309,14 +309,14 @@ def test_lazy_periodic_store_reset_keeps_exactness(monkeypatch):
 def test_make_solver_names():
     lat = build_lattice(8, 8, "periodic")
     for name, cls in [
-        ("auto", WoodburySolver),
+        ("auto", AutoSolver),
         ("woodbury", WoodburySolver),
         ("direct", DirectSolver),
         ("cg", CGSolver),
     ]:
         assert type(make_solver(lat, QBMConfig(width=8, height=8, solver=name))) is cls
     sim = Simulation(QBMConfig(width=8, height=8), seed=0)
-    assert isinstance(sim.solver, WoodburySolver)
+    assert isinstance(sim.solver, AutoSolver) and isinstance(sim.solver.active, WoodburySolver)
 
 
 def test_cache_dir_option_is_used(tmp_path):
@@ -375,7 +375,7 @@ def test_model_references_64(eta, beta, mean, sem, digits):
 def test_simulation_with_fast_solver_pickles(boundary):
     import pickle
 
-    cfg = QBMConfig(width=12, height=12, boundary=boundary)
+    cfg = QBMConfig(width=12, height=12, boundary=boundary, solver="woodbury")
     sim = Simulation(cfg, seed=2)
     for _ in range(10):
         sim.step()
