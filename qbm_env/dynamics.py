@@ -124,7 +124,7 @@ class Simulation:
     def interface(self) -> np.ndarray:
         """Interface bond indices, increasing."""
         if self._interface_cache is None:
-            self._interface_cache = np.flatnonzero(self.on_interface)
+            self._interface_cache = self.on_interface.nonzero()[0]
         return self._interface_cache
 
     def bond_energy(self, bonds: np.ndarray | None = None) -> np.ndarray:

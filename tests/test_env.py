@@ -286,12 +286,8 @@ def test_readme_observation_table_is_the_docstring_one():
         found = re.findall(r"^\s*(\| (?:interface|image|candidates) \| \S+ \| \(.*)$", text, re.M)
         return [[c.strip() for c in r.split("|")[1:7]] for r in found]
 
-    root = Path(__file__).resolve().parents[1]
-    docs = [p for p in (root / "docs" / "env.md", root / "README.md") if p.exists()]
-    texts = [p.read_text() for p in docs if "| interface | log_energy |" in p.read_text()]
-    assert texts, "the observation table is in neither docs/env.md nor README.md"
-    for text in texts:
-        assert rows(text) == rows(QBMEnv.__doc__)
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    assert rows(readme) and rows(readme) == rows(QBMEnv.__doc__)
 
 
 def test_zero_energy_bonds_are_finite_flagged_and_masked():
