@@ -391,7 +391,7 @@ def test_simulation_with_fast_solver_pickles(boundary):
 @pytest.mark.parametrize("beta", [0.0, 0.5])
 def test_no_drift_over_a_whole_64x64_run(beta):
     """After a whole run, every intact bond (not just the interface) matches a fresh solve."""
-    cfg = QBMConfig(width=64, height=64, beta=beta)
+    cfg = QBMConfig(width=64, height=64, beta=beta, solver="woodbury")
     sim = Simulation(cfg, seed=7).run()
     ref = DirectSolver(sim.lattice, cfg)
     for b in sim.order:
