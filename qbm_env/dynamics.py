@@ -283,10 +283,3 @@ class _DualCut:
             self.offset[rb] = oa + d - ob
         if self.free and self._find(self.bottom)[0] == self._find(self.top)[0]:
             self.separated = True
-
-
-def run_realization(
-    config: QBMConfig, seed: int | None = None, z: np.ndarray | None = None
-) -> Simulation:
-    """Build a simulation and run it to its stop."""
-    return Simulation(config, seed=seed, z=z).run()

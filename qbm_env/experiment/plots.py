@@ -31,17 +31,10 @@ from qbm_env.experiment.summary import (
     varied_params,
 )
 from qbm_env.lattice import Lattice, build_lattice
+from qbm_env.plot import draw_crack, new_figure
 
 # Estimates plotted against the parameters, when measured.
 PARAM_PLOTS = ("D_f", "n_broken", "D_C", "D_B", "chi")
-
-
-def _figure(figsize: tuple[float, float]) -> Any:
-    try:
-        from matplotlib.figure import Figure
-    except ImportError as exc:
-        raise ImportError("plots need matplotlib: pip install 'qbm_env[plot]'") from exc
-    return Figure(figsize=figsize)
 
 
 def _null_formatter() -> Any:
@@ -116,7 +109,7 @@ def plot_against(
     title: str = "",
 ) -> Path:
     """``metric`` (mean ± se) against ``param``, a line per value of the other varied ones."""
-    fig = _figure((5.5, 4.0))
+    fig = new_figure((5.5, 4.0))
     ax = fig.add_subplot()
     others = [v for v in varied if v != param]
     groups: dict[str, list[PointSummary]] = {}
@@ -159,7 +152,7 @@ def plot_error_vs_cpu(
         names += [n for n in s.estimates if n not in names]
     ncol = min(3, max(1, len(names)))
     nrow = max(1, math.ceil(len(names) / ncol))
-    fig = _figure((4.2 * ncol, 3.3 * nrow))
+    fig = new_figure((4.2 * ncol, 3.3 * nrow))
     legend_done = False
     for i, name in enumerate(names):
         ax = fig.add_subplot(nrow, ncol, i + 1)
@@ -226,7 +219,7 @@ def plot_box_counting(
     """
     from qbm_env.measure import fit_loglog
 
-    fig = _figure((5.5, 4.2))
+    fig = new_figure((5.5, 4.2))
     ax = fig.add_subplot()
     drew = False
     for s in summaries:
@@ -264,7 +257,7 @@ def plot_roughness(
     """Ensemble ``W(l)`` of the chemical path, log-log, with the fitted ``l^chi``."""
     from qbm_env.measure import ensemble_roughness
 
-    fig = _figure((5.5, 4.2))
+    fig = new_figure((5.5, 4.2))
     ax = fig.add_subplot()
     drew = False
     for s in summaries:
@@ -318,7 +311,7 @@ def plot_acceptance(
     """``a(z)`` per point from the acceptance counts summed over its realizations."""
     from qbm_env.measure import P_C, acceptance_ratio
 
-    fig = _figure((5.5, 4.2))
+    fig = new_figure((5.5, 4.2))
     ax = fig.add_subplot()
     drew = False
     for s in summaries:
@@ -355,14 +348,13 @@ def plot_acceptance(
 def plot_crack(s: PointSummary, folder: Path, varied: Sequence[str]) -> Path:
     """The crack of the lowest seed of a point, with its backbone and chemical path."""
     from qbm_env.measure import backbone, chemical_path
-    from qbm_env.plot import draw_crack
 
     line = s.lines[0]
     lat = _lattice(s.params)
     broken = _broken(line)
     side = 7.0 if max(lat.width, lat.height) <= 64 else 9.0
     scale = side / max(lat.width, lat.height * math.sqrt(3) / 2)
-    fig = _figure(
+    fig = new_figure(
         (max(4.0, lat.width * scale), max(3.5, lat.height * math.sqrt(3) / 2 * scale + 0.5))
     )
     ax = fig.add_subplot()
