@@ -1,4 +1,4 @@
-"""The default solver hands over from Woodbury to the direct solver without changing a bond."""
+"""The default solver re-anchors (or, with beta = 0, hands over) without changing a bond."""
 
 import pickle
 
@@ -16,8 +16,8 @@ def _private_cache(tmp_path_factory, monkeypatch):
     monkeypatch.setenv("QBM_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "qbm-cache-auto"))
 
 
-@pytest.mark.parametrize("beta, boundary", [(0.5, "periodic"), (0.0, "periodic"), (5.0, "free")])
-def test_switch_to_direct_keeps_the_break_sequence(beta, boundary):
+def test_beta_zero_switches_to_direct_and_keeps_the_break_sequence():
+    beta, boundary = 0.0, "periodic"
     cfg = QBMConfig(width=20, height=20, beta=beta, boundary=boundary, eta=0.5)
     lat = build_lattice(20, 20, boundary)
     auto = Simulation(cfg, seed=2, solver=AutoSolver(lat, cfg, max_variables=40))
@@ -38,12 +38,56 @@ def test_switch_to_direct_keeps_the_break_sequence(beta, boundary):
     assert switched_at is not None and switched_at <= 41  # at most two variables per break
 
 
+@pytest.mark.parametrize(
+    "width, beta, boundary, eta",
+    [(20, 0.5, "periodic", 0.2), (20, 5.0, "free", 0.5), (24, 0.05, "periodic", 0.3)],
+)
+def test_reanchoring_keeps_the_break_sequence(width, beta, boundary, eta):
+    """Re-anchored every dozen bonds, energies match the direct solver's at every step."""
+    cfg = QBMConfig(width=width, height=width, beta=beta, boundary=boundary, eta=eta)
+    lat = build_lattice(width, width, boundary)
+    solver = AutoSolver(lat, cfg, max_variables=40, anchor_variables=25)
+    auto = Simulation(cfg, seed=3, solver=solver)
+    ref = Simulation(cfg.replace(solver="direct"), seed=3)
+    while not ref.done:
+        bonds = ref.interface
+        v_ref = ref.bond_energy(bonds)
+        np.testing.assert_allclose(
+            auto.bond_energy(bonds), v_ref, rtol=0, atol=1e-11 * max(v_ref.max(), cfg.zero_energy)
+        )
+        assert auto.step() == ref.step()
+    assert auto.order == ref.order and auto.stop_reason == ref.stop_reason
+    assert abs(auto.elastic_energy() - ref.elastic_energy()) <= 1e-12 * solver.active.energy0
+    assert solver.n_anchors >= ref.n_steps // 13 - 2
+
+
+def test_reanchored_simulation_pickles():
+    cfg = QBMConfig(width=16, height=16, eta=0.2)
+    lat = build_lattice(16, 16, "periodic")
+    sim = Simulation(
+        cfg, seed=4, solver=AutoSolver(lat, cfg, max_variables=20, anchor_variables=20)
+    )
+    for _ in range(40):
+        sim.step()
+    assert sim.solver.n_anchors >= 2
+    clone = pickle.loads(pickle.dumps(sim))
+    assert clone.solver.active.green.intact is not None
+    assert clone.run().order == sim.run().order == Simulation(cfg, seed=4).run().order
+
+
+def test_bad_switch_points_are_refused():
+    cfg = QBMConfig(width=8, height=8)
+    with pytest.raises(ValueError, match="anchor_variables"):
+        AutoSolver(build_lattice(8, 8, "periodic"), cfg, anchor_variables=0)
+
+
 def test_default_switch_point_and_pickling():
     cfg = QBMConfig(width=16, height=16)
     lat = build_lattice(16, 16, "periodic")
     solver = AutoSolver(lat, cfg)
     assert solver.max_variables == int(1.5 * lat.n_nodes)
-    assert default_max_variables(build_lattice(256, 256, "free")) == 20_000
+    assert default_max_variables(build_lattice(64, 64, "free")) == 2560
+    assert default_max_variables(build_lattice(1024, 1024, "periodic")) == 20_000
     sim = Simulation(cfg, seed=1)
     for _ in range(10):
         sim.step()

@@ -167,6 +167,72 @@ def test_random_broken_sets_match_direct(
     _compare_all(lat, cfg, broken, green=green)
 
 
+def _compare_cracked_reference(lat, cfg, reference_broken, later_broken):
+    """Woodbury on the cracked lattice of ``reference_broken`` against direct on both sets."""
+    intact = np.ones(lat.n_bonds, dtype=bool)
+    intact[reference_broken] = False
+    green = wb.FactorGreen(lat, cfg.alpha, cfg.beta, intact=intact)
+    fast = WoodburySolver(lat, cfg, green=green)
+    ref = DirectSolver(lat, cfg)
+    for b in np.concatenate([reference_broken, later_broken]):
+        ref.on_break(int(b))
+    for b in later_broken:
+        fast.on_break(int(b))
+    np.testing.assert_array_equal(fast.intact, ref.intact)
+    bonds = np.arange(lat.n_bonds)
+    v_ref, v = ref.bond_energy(bonds), fast.bond_energy(bonds)
+    assert np.all(np.isfinite(v)) and np.all(v >= 0)
+    # round-off is that of the intact lattice's energies, as for the intact reference
+    energy_scale = WoodburySolver(lat, cfg).energy0
+    scale = max(v_ref.max(), 1e-12 * energy_scale)
+    assert np.abs(v - v_ref).max() <= TOL * scale
+    e_ref = ref.elastic_energy()
+    assert abs(fast.elastic_energy() - e_ref) <= TOL * e_ref + 1e-13 * energy_scale
+    return green
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    width=st.integers(4, 9),
+    half_height=st.integers(1, 4),
+    boundary=st.sampled_from(["periodic", "free"]),
+    ratio=st.sampled_from([1e-3, 0.5, 5.0]),
+    before=st.floats(0.0, 0.7),
+    after=st.floats(0.0, 0.3),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_cracked_reference_matches_direct(width, half_height, boundary, ratio, before, after, seed):
+    """Re-anchoring: a reference lattice with any broken set, then any further breaks."""
+    height = 2 * half_height
+    lat = build_lattice(width, height, boundary)
+    cfg = QBMConfig(width=width, height=height, boundary=boundary, beta=ratio)
+    order = np.random.default_rng(seed).permutation(np.flatnonzero(lat.breakable))
+    na = int(before * len(order))
+    nb = int(after * len(order))
+    _compare_cracked_reference(lat, cfg, order[:na], order[na : na + nb])
+
+
+@pytest.mark.parametrize("boundary", ["periodic", "free"])
+def test_cracked_reference_with_a_loose_piece(boundary):
+    """A hexagon cut loose before the reference: its nodes get zero responses and stay put."""
+    lat = build_lattice(10, 10, boundary)
+    cfg = QBMConfig(width=10, height=10, boundary=boundary)
+    node = 4 * 10 + 5
+    around = lat.node_bonds.indices[lat.node_bonds.indptr[node] : lat.node_bonds.indptr[node + 1]]
+    hexagon = np.unique(lat.bonds[around].ravel())
+    rim = np.flatnonzero(np.isin(lat.bonds[:, 0], hexagon) ^ np.isin(lat.bonds[:, 1], hexagon))
+    # later: bonds inside the loose hexagon, then a second piece (one node) cut loose
+    other = 7 * 10 + 2
+    inner = np.setdiff1d(around, rim)
+    around_other = lat.node_bonds.indices[
+        lat.node_bonds.indptr[other] : lat.node_bonds.indptr[other + 1]
+    ]
+    green = _compare_cracked_reference(lat, cfg, rim, np.concatenate([inner, around_other]))
+    assert np.all(green.pairs(np.arange(lat.n_nodes), np.full(lat.n_nodes, node)) == 0)
+    with pytest.raises(ValueError, match="beta > 0"):
+        wb.FactorGreen(lat, cfg.alpha, 0.0, intact=np.ones(lat.n_bonds, dtype=bool))
+
+
 def test_factor_green_equals_periodic_table():
     lat = build_lattice(8, 6, "periodic")
     cfg = QBMConfig(width=8, height=6)

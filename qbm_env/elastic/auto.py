@@ -1,13 +1,22 @@
-"""The default solver: the fast exact one while the crack is small, the direct one after.
+"""The default solver: Woodbury on the intact lattice, then re-anchored on the cracked one.
 
-The Woodbury step costs ``O(m^2)`` in the number ``m`` of crack variables (two per broken
-bond), the direct one a sparse factorisation of the whole lattice. Dense cracks (small
-``eta``, random or untrained policies, invasion-like growth) reach ``m`` where the direct
-solve is cheaper and the capacitance factor large (``m^2/2`` numbers). Measured on the
-2-core machine of the README, at 64x64 the two cost the same near ``m = 1.6 n_nodes``
-(Woodbury 31 ms a step at ``m = 6000``, 71 ms at ``m = 8000``; direct 42 ms), so the switch
-comes at ``1.5 n_nodes`` variables, capped at 20000 (a 1.6 GB factor). Both solvers are
-exact, so the switch changes run time only, not the break sequence.
+The Woodbury step costs ``O(m^2 + T m)`` in the number ``m`` of crack variables (two per
+broken bond) and ``T`` tracked nodes. Dense cracks (small ``eta``, random or untrained
+policies, invasion-like growth) reach ``m`` where that is slow, so once the crack has more
+than ``max_variables`` variables the solver *re-anchors*: it factorises the stiffness of the
+current cracked lattice (SuperLU, loose pieces removed) and continues with a fresh Woodbury
+update relative to that reference (:class:`~qbm_env.elastic.woodbury.FactorGreen` with
+``intact``), whose Green's function columns are solved on demand, one solve with two
+right-hand sides per node that joins the crack (no iterative refinement: the responses are
+as accurate as the direct solver's own solve). Every further ``anchor_variables`` variables
+it re-anchors again. Each equilibrium is that of the current lattice, from a factorised
+reference and an exact low-rank update, so the re-anchoring changes the run time, not the
+break sequence (tested bond for bond against the direct solver; energies agree to about
+1e-13 of the largest). With ``beta = 0`` a cracked lattice has floppy mechanisms and no
+factorisation; there the solver hands over to the direct one instead.
+
+The switch points (:func:`default_max_variables`, ``ANCHOR_VARIABLES``) were measured on
+the 2-core machine of the README (its "Dense cracks" table).
 """
 
 from __future__ import annotations
@@ -17,45 +26,83 @@ import numpy as np
 from qbm_env.config import QBMConfig
 from qbm_env.elastic.base import ElasticSolver
 from qbm_env.elastic.direct import DirectSolver
-from qbm_env.elastic.woodbury import WoodburySolver
+from qbm_env.elastic.woodbury import FactorGreen, WoodburySolver
 from qbm_env.lattice import Lattice
 
 MAX_VARIABLES_PER_NODE = 1.5
+MAX_VARIABLES_PER_SQRT_NODE = 40.0
 MAX_VARIABLES = 20_000
+ANCHOR_VARIABLES = 1000
 
 
 def default_max_variables(lattice: Lattice) -> int:
-    """The switch point: ``min(1.5 n_nodes, 20000)`` crack variables."""
-    return min(int(MAX_VARIABLES_PER_NODE * lattice.n_nodes), MAX_VARIABLES)
+    """The first switch point: ``min(1.5 n, 40 sqrt(n), MAX_VARIABLES)`` for ``n`` nodes.
+
+    The intact-lattice step grows as ``m^2`` (31 ms at ``m = 6000``, 71 ms at 8000, at
+    64x64), a re-anchored one as the cost of a sparse solve of the whole lattice (about 5 ms
+    at 64x64, 25 ms at 128x128), so the break-even ``m`` grows as the square root of that,
+    about as ``sqrt(n)``: 2560 variables at 64x64, 5120 at 128x128.
+    """
+    n = lattice.n_nodes
+    return min(
+        int(MAX_VARIABLES_PER_NODE * n), int(MAX_VARIABLES_PER_SQRT_NODE * n**0.5), MAX_VARIABLES
+    )
 
 
 class AutoSolver(ElasticSolver):
-    """Woodbury until its crack variables exceed ``max_variables``, then the direct solver.
+    """Woodbury on the intact lattice, re-anchored on the cracked lattice as the crack grows.
 
     Parameters
     ----------
     lattice, config
         As for every solver.
     max_variables : int, optional
-        Switch point; default ``min(1.5 * n_nodes, 20000)``.
+        Variables of the intact-lattice update before the first re-anchoring (or, for
+        ``beta = 0``, the hand-over to the direct solver); default
+        ``min(1.5 * n_nodes, MAX_VARIABLES)``.
+    anchor_variables : int, optional
+        Variables of a re-anchored update before the next re-anchoring; default
+        ``ANCHOR_VARIABLES``.
     """
 
     name = "auto"
 
     def __init__(
-        self, lattice: Lattice, config: QBMConfig, max_variables: int | None = None
+        self,
+        lattice: Lattice,
+        config: QBMConfig,
+        max_variables: int | None = None,
+        anchor_variables: int | None = None,
     ) -> None:
         super().__init__(lattice, config)
         self.max_variables = (
             default_max_variables(lattice) if max_variables is None else max_variables
         )
+        self.anchor_variables = ANCHOR_VARIABLES if anchor_variables is None else anchor_variables
+        if self.max_variables < 1 or self.anchor_variables < 1:
+            raise ValueError(
+                f"max_variables and anchor_variables must be >= 1, got "
+                f"{self.max_variables} and {self.anchor_variables}"
+            )
         self.active: ElasticSolver = WoodburySolver(lattice, config)
+        self.n_anchors = 0  # re-anchorings so far in this realization
 
     def on_break(self, bond: int) -> None:
         super().on_break(bond)
         self.active.on_break(bond)
-        if isinstance(self.active, WoodburySolver) and self.active.n_variables > self.max_variables:
-            direct = DirectSolver(self.lattice, self.config)
+        active = self.active
+        if not isinstance(active, WoodburySolver):
+            return
+        limit = self.max_variables if self.n_anchors == 0 else self.anchor_variables
+        if active.n_variables <= limit:
+            return
+        c = self.config
+        if c.beta > 0:
+            green = FactorGreen(self.lattice, c.alpha, c.beta, intact=self.intact, refine=False)
+            self.active = WoodburySolver(self.lattice, c, green=green)
+            self.n_anchors += 1
+        else:
+            direct = DirectSolver(self.lattice, c)
             direct.intact[:] = self.intact
             self.active = direct
 

@@ -95,6 +95,8 @@ class Green:
     # (width, height, boundary, alpha, beta, cache_dir): pickles by reference to the cache
     # (a table can be a gigabyte, a factorisation does not pickle at all)
     origin: tuple[int, int, str, float, float, str | None] | None = None
+    # the bonds present in the reference lattice (None: the intact lattice)
+    intact: np.ndarray | None = None
 
     def __reduce__(self) -> tuple[object, tuple[object, ...]]:
         if self.origin is None:
@@ -106,6 +108,9 @@ class Green:
 
     def start_realization(self) -> None:
         """Called when a solver starts on this Green's function (a chance to trim memory)."""
+
+    def prepare(self, sources: np.ndarray) -> None:
+        """These sources are asked for next (a factorised ``G`` solves them together)."""
 
     def from_source(self, p: np.ndarray, q: int) -> np.ndarray:
         """``pairs(p, [q] * len(p))``."""
@@ -189,6 +194,23 @@ def _free_stiffness(
     return K, free
 
 
+def _cracked_stiffness(
+    lattice: Lattice, alpha: float, beta: float, intact: np.ndarray
+) -> tuple[sp.csr_matrix, np.ndarray]:
+    """Stiffness of the ``intact`` bonds and its free dofs (non-grip nodes joined to a grip)."""
+    from qbm_env.elastic.direct import attached_nodes
+    from qbm_env.elastic.stiffness import bond_blocks
+
+    if not beta > 0:
+        raise ValueError(
+            f"a cracked reference lattice needs beta > 0 (got beta={beta}): with beta = 0 "
+            "its stiffness has floppy mechanisms and no factorisation"
+        )
+    K = stiffness_matrix(lattice, bond_blocks(lattice, alpha, beta), intact)
+    free_node = attached_nodes(lattice, intact) & (lattice.grip == 0)
+    return K, np.flatnonzero(np.repeat(free_node, 2))
+
+
 def _grip_force(K: sp.csr_matrix, free: np.ndarray, u_grip: np.ndarray) -> np.ndarray:
     """Force ``f = -K_fg u_g`` on the free degrees of freedom."""
     return -(K @ u_grip.ravel())[free]
@@ -200,11 +222,14 @@ def _factorise(K: sp.csr_matrix, free: np.ndarray) -> spla.SuperLU:
         return spla.splu(K[free][:, free].tocsc(), permc_spec="MMD_AT_PLUS_A")
 
 
-def _solve_refined(lu: spla.SuperLU, Kff: sp.csr_matrix, rhs: np.ndarray) -> np.ndarray:
-    """``K0^-1 rhs`` with one step of iterative refinement (``G`` to full precision)."""
+def _solve_refined(
+    lu: spla.SuperLU, Kff: sp.csr_matrix, rhs: np.ndarray, refine: bool = True
+) -> np.ndarray:
+    """``K0^-1 rhs``, with one step of iterative refinement unless ``refine`` is False."""
     with _single_threaded_blas():
         x = lu.solve(rhs)
-        x += lu.solve(rhs - Kff @ x)
+        if refine:
+            x += lu.solve(rhs - Kff @ x)
     return x
 
 
@@ -215,6 +240,7 @@ def _node_responses(
     free_pos: np.ndarray,
     nodes: np.ndarray,
     out: np.ndarray,
+    refine: bool = True,
 ) -> None:
     """Fill ``out[k, p, a, b]``: displacement ``a`` of node ``p``, unit force ``b`` on ``nodes[k]``.
 
@@ -227,7 +253,7 @@ def _node_responses(
         rhs = np.zeros((len(free), 2 * len(chunk)))
         for b in range(2):
             rhs[free_pos[2 * chunk + b], 2 * np.arange(len(chunk)) + b] = 1.0
-        x = _solve_refined(lu, Kff, rhs)
+        x = _solve_refined(lu, Kff, rhs, refine)
         full = np.zeros((2 * n_nodes, 2 * len(chunk)))
         full[free] = x
         # full[2p + a, 2k + b] -> out[k, p, a, b]
@@ -317,14 +343,42 @@ class FactorGreen(Green):
     The response to a node is solved the first time the node is asked for as a source and
     kept (2 solves per node); a new realization empties the store when it has outgrown
     ``COLUMN_STORE_MAX_BYTES``.
+
+    With ``intact`` (``beta > 0`` only) the reference is the cracked lattice of those bonds
+    instead of the intact one: ``K0`` is its stiffness on the nodes still joined to a grip
+    (positive definite: every bond block is), nodes of loose pieces get zero responses and
+    stay at rest, and :meth:`intact_displacement` is that lattice's equilibrium. The
+    default solver re-anchors its Woodbury update on such a reference as dense cracks grow
+    (:mod:`qbm_env.elastic.auto`).
     """
 
-    def __init__(self, lattice: Lattice, alpha: float, beta: float) -> None:
+    def __reduce__(self) -> tuple[object, tuple[object, ...]]:
+        if self.intact is None:
+            return super().__reduce__()
+        # a cracked reference pickles as its recipe; the columns are solved again on demand
+        return FactorGreen, (self._lattice, self.alpha, self.beta, self.intact, self.refine)
+
+    def __init__(
+        self,
+        lattice: Lattice,
+        alpha: float,
+        beta: float,
+        intact: np.ndarray | None = None,
+        refine: bool = True,
+    ) -> None:
         self.n_nodes = lattice.n_nodes
         self._lattice = lattice
-        K, free = _free_stiffness(lattice, alpha, beta)
+        self.alpha, self.beta = float(alpha), float(beta)
+        if intact is None:
+            K, free = _free_stiffness(lattice, alpha, beta)
+        else:
+            self.intact = np.array(intact, dtype=bool)
+            K, free = _cracked_stiffness(lattice, alpha, beta, self.intact)
         self._K = K
         self._free = free
+        self._free_node = np.zeros(lattice.n_nodes, dtype=bool)
+        self._free_node[free[::2] // 2] = True
+        self.refine = refine
         self._Kff = K[free][:, free].tocsr()
         self._lu = _factorise(K, free)
         self._free_pos = np.full(2 * lattice.n_nodes, -1, dtype=np.int64)
@@ -334,9 +388,9 @@ class FactorGreen(Green):
         self._reset()
 
     def _reset(self) -> None:
-        # slot 0 is the zero response (grip sources)
+        # slot 0 is the zero response (grip sources, and loose pieces of a cracked lattice)
         self._slot = np.full(self.n_nodes, -1, dtype=np.int64)
-        self._slot[self._lattice.grip != 0] = 0
+        self._slot[~self._free_node] = 0
         self._cols = np.zeros((16, self.n_nodes, 2, 2))
         self._n_slots = 1
 
@@ -356,7 +410,13 @@ class FactorGreen(Green):
             grown[:start] = self._cols[:start]
             self._cols = grown
         _node_responses(
-            self._lu, self._Kff, self._free, self._free_pos, need, self._cols[start:stop]
+            self._lu,
+            self._Kff,
+            self._free,
+            self._free_pos,
+            need,
+            self._cols[start:stop],
+            refine=self.refine,
         )
         self._slot[need] = np.arange(start, stop)
         self._n_slots = stop
@@ -366,6 +426,10 @@ class FactorGreen(Green):
     def n_stored_sources(self) -> int:
         """Source nodes whose response is held now (grip sources, all zero, not counted)."""
         return self._n_slots - 1
+
+    def prepare(self, sources: np.ndarray) -> None:
+        with self._lock:
+            self._ensure(sources)
 
     def pairs(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:
         with self._lock:
@@ -380,7 +444,7 @@ class FactorGreen(Green):
     def intact_displacement(self, u_grip: np.ndarray) -> np.ndarray:
         u = u_grip.copy().ravel()
         u[self._free] = _solve_refined(
-            self._lu, self._Kff, _grip_force(self._K, self._free, u_grip)
+            self._lu, self._Kff, _grip_force(self._K, self._free, u_grip), self.refine
         )
         return u.reshape(-1, 2)
 
@@ -411,6 +475,11 @@ class LazyPeriodicGreen(FactorGreen):
 
     def from_source(self, p: np.ndarray, q: int) -> np.ndarray:
         return self.pairs(p, np.full(len(p), q, dtype=np.int64))
+
+    def prepare(self, sources: np.ndarray) -> None:
+        # the row-0 image of a source depends on the source alone
+        src, _, _ = _row0_image(self.width, self.height, sources, sources)
+        super().prepare(src)
 
 
 def build_periodic_table(lattice: Lattice, alpha: float, beta: float, out: np.ndarray) -> None:
@@ -558,12 +627,16 @@ class WoodburySolver(ElasticSolver):
         r = lattice.unit
         # comp_vec[b, k]: r-hat (k = 0) and t-hat (k = 1) of bond b
         self._comp_vec = np.stack([r, np.column_stack([-r[:, 1], r[:, 0]])], axis=1)
+        if self.green.intact is not None:
+            # a cracked reference (re-anchoring): its broken bonds are broken here too
+            self.intact[:] = self.green.intact
         self.u0 = self.green.intact_displacement(self.u_grip)
         d = self.u0[lattice.bonds[:, 0]] - self.u0[lattice.bonds[:, 1]]
         along = np.einsum("bi,bi->b", d, r)
         across = d[:, 1] * r[:, 0] - d[:, 0] * r[:, 1]
         self._d0 = np.stack([along, across], axis=1)
-        self.energy0 = 0.5 * float(np.sum(self.alpha * along**2 + self.beta * across**2))
+        V0 = self.alpha * along**2 + self.beta * across**2
+        self.energy0 = 0.5 * float(V0[self.intact].sum())
         n = lattice.n_nodes
         # tracked nodes
         self._row = np.full(n, -1, dtype=np.int64)
@@ -591,7 +664,9 @@ class WoodburySolver(ElasticSolver):
     def on_break(self, bond: int) -> None:
         super().on_break(bond)
         i, j = (int(x) for x in self.lattice.bonds[bond])
-        self._track(np.array([i, j], dtype=np.int64))
+        ends = np.array([i, j], dtype=np.int64)
+        self.green.prepare(ends)
+        self._track(ends)
         T = self._n_tracked
         nodes = self._nodes[:T]
         # displacements of the tracked nodes under unit forces on i and j: (T, 2, 2)
