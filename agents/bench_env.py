@@ -4,8 +4,10 @@
 realization (seed 0) for the same number of breaks twice: with the bare core
 (``Simulation.step()``), and through ``QBMEnv.step(env.extremal_action())`` (observation,
 mask, reward components, info, all of it). Inside the env run the time spent in the core's
-``break_bond`` is measured too; the rest is the env's own overhead. Each figure is the best of
-``--repeats`` runs. Construction and reset are not timed.
+``break_bond`` is measured too; the rest is the env's own overhead. Of that overhead, the
+time in ``crack_metrics()`` (the crack metrics the last step's ``info`` carries, once per
+episode) is reported apart as well, spread over the steps of the run. Each figure is the best
+of ``--repeats`` runs. Construction and reset are not timed.
 
 ``--clock cpu`` (the default) times with the process's CPU clock, which on a shared machine
 does not count the time other processes hold the cores; ``--clock wall`` uses wall time. On
@@ -41,22 +43,31 @@ def time_core(config: QBMConfig, seed: int, steps: int) -> tuple[float, int]:
 
 def time_env(
     config: QBMConfig, seed: int, steps: int, env_options: dict[str, Any]
-) -> tuple[float, float, int]:
-    """Seconds for ``steps`` env steps with the extremal policy, and of those in the core."""
+) -> tuple[float, float, float, int]:
+    """Seconds for ``steps`` env steps with the extremal policy; of those in the core, and in
+    the end-of-episode crack metrics."""
     env = QBMEnv.from_config(config, **env_options)
     env.reset(seed=seed)
     assert env.sim is not None
-    inner = env.sim.break_bond
-    core = 0.0
+    inner_break, inner_metrics = env.sim.break_bond, env.crack_metrics
+    core = metrics = 0.0
 
     def timed_break(bond: int | None) -> int:
         nonlocal core
         t = _clock()
-        out = inner(bond)
+        out = inner_break(bond)
         core += _clock() - t
         return out
 
+    def timed_metrics() -> dict[str, Any]:
+        nonlocal metrics
+        t = _clock()
+        out = inner_metrics()
+        metrics += _clock() - t
+        return out
+
     env.sim.break_bond = timed_break  # type: ignore[method-assign]
+    env.crack_metrics = timed_metrics  # type: ignore[method-assign]
     n = 0
     t0 = _clock()
     while n < steps:
@@ -64,7 +75,7 @@ def time_env(
         n += 1
         if terminated or truncated:
             break
-    return _clock() - t0, core, n
+    return _clock() - t0, core, metrics, n
 
 
 def bench(
@@ -84,17 +95,18 @@ def bench(
     rows = []
     for size in sizes:
         config = QBMConfig(width=size, height=size, solver=solver)
-        core_t, env_t, inner_t = [], [], []
+        core_t, env_t, inner_t, metrics_t = [], [], [], []
         n = steps
         for _ in range(repeats):
             t, n = time_core(config, seed, steps)
             core_t.append(t / n)
-            t, inner, m = time_env(config, seed, n, dict(env_options or {}))
+            t, inner, metrics, m = time_env(config, seed, n, dict(env_options or {}))
             if m != n:
                 raise RuntimeError(f"env ran {m} steps, core {n}: the runs differ")
             env_t.append(t / n)
             inner_t.append((t - inner) / n)
-        core, env, overhead = min(core_t), min(env_t), min(inner_t)
+            metrics_t.append(metrics / n)
+        core, env, overhead, metrics = min(core_t), min(env_t), min(inner_t), min(metrics_t)
         rows.append(
             {
                 "size": f"{size}x{size}",
@@ -107,6 +119,8 @@ def bench(
                 "env_ms": 1e3 * env,
                 "overhead_ms": 1e3 * overhead,
                 "overhead_ratio": overhead / core,
+                "metrics_ms": 1e3 * metrics,
+                "step_overhead_ratio": max(overhead - metrics, 0.0) / core,
             }
         )
     return rows
@@ -116,15 +130,17 @@ def table(rows: Sequence[dict[str, Any]]) -> str:
     """The rows as a Markdown table."""
     head = (
         "| lattice | solver | clock | steps | core steps/s | env steps/s | core ms/step "
-        "| env ms/step | env overhead ms/step | overhead / core step |"
+        "| env ms/step | env overhead ms/step | overhead / core step "
+        "| of it, end-of-episode metrics ms/step | overhead without them / core step |"
     )
-    lines = [head, "|" + " --- |" * 10]
+    lines = [head, "|" + " --- |" * 12]
     for r in rows:
         lines.append(
             f"| {r['size']} | {r['solver']} | {r['clock']} | {r['steps']} "
             f"| {r['core_steps_per_s']:.1f} "
             f"| {r['env_steps_per_s']:.1f} | {r['core_ms']:.3f} | {r['env_ms']:.3f} "
-            f"| {r['overhead_ms']:.3f} | {r['overhead_ratio']:.1%} |"
+            f"| {r['overhead_ms']:.3f} | {r['overhead_ratio']:.1%} "
+            f"| {r['metrics_ms']:.3f} | {r['step_overhead_ratio']:.1%} |"
         )
     return "\n".join(lines)
 

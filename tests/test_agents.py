@@ -188,3 +188,8 @@ def test_bench_env_table():
     assert rows[0]["steps"] == 10 and rows[0]["env_steps_per_s"] > 0
     assert rows[0]["core_steps_per_s"] > 0
     assert "| 8x8 |" in table(rows)
+    # 10 steps do not end the episode: no end-of-episode metrics were timed
+    assert rows[0]["metrics_ms"] == 0.0
+    assert rows[0]["step_overhead_ratio"] == rows[0]["overhead_ratio"]
+    ended = bench([8], steps=10_000, repeats=1)[0]
+    assert ended["steps"] < 10_000 and 0 < ended["metrics_ms"] <= ended["overhead_ms"]

@@ -184,6 +184,7 @@ class ObservationKind(ABC):
         self.config = config
         self.lattice = build_lattice(config.width, config.height, config.boundary)
         self.geometry = _bond_features(self.lattice)
+        self._geometry_t = np.ascontiguousarray(self.geometry.T)  # (4, n_bonds): row copies
 
     @property
     @abstractmethod
@@ -300,15 +301,16 @@ class InterfaceObservation(ObservationKind):
         block[1] = view.log_threshold
         block[2] = view.log_y_rel
         block[3] = view.log_y_gap
-        block[4:] = np.take(self.geometry, b, axis=0).T  # take: faster than fancy indexing
+        block[4:] = np.take(self._geometry_t, b, axis=1)  # take: faster than fancy indexing
         if self._may_leave_bounds:
             np.clip(block, self._low, self._high, out=block)
         flags = np.zeros((2, self.capacity), dtype=np.int8)
         flags[1, :n] = view.loaded
         if sim.config.eta > 0:
             flags[0, :n] = ~view.loaded
-        bond_id = np.full(self.capacity, -1, dtype=np.int64)
+        bond_id = np.empty(self.capacity, dtype=np.int64)
         bond_id[:n] = b
+        bond_id[n:] = -1
         obs: dict[str, Any] = dict(zip(self.FLOAT_KEYS, floats, strict=True))
         obs["zero_energy"] = flags[0]
         obs["mask"] = flags[1]

@@ -169,4 +169,9 @@ def box_count(
 def _occupied(pts: np.ndarray, s: float) -> int:
     """Number of distinct grid cells ``floor(p / s)`` holding a point."""
     cells = np.floor(pts / s).astype(np.int64)
-    return len(np.unique(cells, axis=0))
+    if len(cells) == 0:
+        return 0
+    # one integer key per cell (a row-major index over the cells' bounding box): a 1-D
+    # unique is several times faster than np.unique(axis=0)
+    cells -= cells.min(axis=0)
+    return len(np.unique(cells[:, 0] * (int(cells[:, 1].max()) + 1) + cells[:, 1]))
