@@ -49,7 +49,11 @@ Where ``G`` comes from:
   from those columns as from the table. A crack grows a few dozen columns wide, so a few
   dozen row-0 columns serve it, however many nodes it has;
 - free boundary (no such symmetry): ``K0`` is factorised once per process and the response
-  to a node is solved for the first time that node joins the crack.
+  to a node is solved for the first time that node joins the crack;
+- a cracked reference (``FactorGreen(..., intact=mask)``, ``beta > 0``): ``K0`` is the
+  stiffness of a cracked lattice, factorised once; everything above holds with ``C`` the
+  bonds broken since. The default solver re-anchors on such references as dense cracks
+  grow (:mod:`qbm_env.elastic.auto`).
 """
 
 from __future__ import annotations
