@@ -9,7 +9,8 @@ the energies of the interface bonds. Each other solver option then
   ``max_b |V_b - V_b^ref| / max_b V_b^ref`` over the interface, over all steps.
 
 The options are ``direct``, ``woodbury`` (the fast exact one; its Green's table is loaded or
-built once before the clock starts, and that time is reported apart) and ``cg`` at each
+built once before the clock starts, and that time is reported apart), ``auto`` (the default:
+``woodbury``, re-anchored on the cracked lattice once the crack is dense) and ``cg`` at each
 tolerance of ``--cg-tols``. ``--reference-steps K`` caps the direct run at ``K`` steps (at
 128x128 it costs about a second a step): its time per step is then measured on those steps,
 errors and departures are checked on them, and the other solvers still run to breakdown.
@@ -38,6 +39,7 @@ from qbm_env.elastic import make_solver
 from qbm_env.lattice import build_lattice
 
 DEFAULT_CG_TOLS = "1e-2,1e-4,1e-6,1e-8,1e-10,1e-12"
+BENCH_SOLVERS = ("direct", "woodbury", "auto", "cg")
 # a solver that never stops on its own (an approximate one with beta = 0 may never see the
 # stress-free state) is cut off at this multiple of the reference's steps
 _RUNAWAY = 3
@@ -85,8 +87,8 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seeds", type=int, default=3, help="realizations 0..N-1 [default: 3]")
     parser.add_argument(
         "--solvers",
-        default="direct,woodbury,cg",
-        help="comma-separated solver options [default: direct,woodbury,cg]",
+        default="direct,woodbury,auto,cg",
+        help="comma-separated solver options [default: direct,woodbury,auto,cg]",
     )
     parser.add_argument(
         "--cg-tols", default=DEFAULT_CG_TOLS, help=f"cg tolerances [default: {DEFAULT_CG_TOLS}]"
@@ -113,8 +115,10 @@ def run_from_args(args: argparse.Namespace) -> int:
         raise QBMConfigError(f"reference-steps={args.reference_steps}: must be >= 1")
     solvers = [s.strip() for s in args.solvers.split(",") if s.strip()]
     for s in solvers:
-        if s not in ("direct", "woodbury", "cg"):
-            raise QBMConfigError(f"solver {s!r} in --solvers: must be one of direct, woodbury, cg")
+        if s not in BENCH_SOLVERS:
+            raise QBMConfigError(
+                f"solver {s!r} in --solvers: must be one of {', '.join(BENCH_SOLVERS)}"
+            )
     try:
         tols = [float(t) for t in args.cg_tols.split(",") if t.strip()]
     except ValueError:
@@ -144,7 +148,7 @@ def run_bench(
     """Measure every solver option on the given seeds; returns a JSON-ready dict."""
     lattice = build_lattice(config.width, config.height, config.boundary)
     info: dict[str, Any] = {"machine": machine_info(), "config": config.to_dict()}
-    if "woodbury" in solvers:
+    if "woodbury" in solvers or "auto" in solvers:
         from qbm_env.elastic import woodbury
 
         t0 = time.perf_counter()

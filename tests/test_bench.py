@@ -49,6 +49,15 @@ def test_reference_cap_and_departure():
     assert bench._departure([1, 2, 3], [1, 2], capped=False) == 2
 
 
+def test_auto_row_on_a_dense_crack():
+    """eta = 0.2: the default solver re-anchors, and the bench sees it exact."""
+    cfg = QBMConfig(width=12, height=12, eta=0.2)
+    assert Simulation(cfg, seed=0).run().solver.n_anchors >= 1
+    result = bench.run_bench(cfg, [0], ["direct", "auto"], [])
+    auto = {(r["solver"], r["knob"]): r for r in result["rows"]}[("auto", "-")]
+    assert auto["departures"] == [None] and auto["max_error"] <= 1e-9
+
+
 def test_bad_options_exit_2(capsys):
     assert main(["bench", "--width", "8", "--height", "8", "--solvers", "nope"]) == 2
     assert "nope" in capsys.readouterr().err
