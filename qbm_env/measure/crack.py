@@ -22,6 +22,25 @@ import scipy.sparse.csgraph as csgraph
 from qbm_env.lattice import SQRT3_2, Lattice
 
 
+def edge_graph(
+    n: int, rows: np.ndarray, cols: np.ndarray, data: np.ndarray | None = None
+) -> sp.csr_matrix:
+    """The ``n x n`` sparse graph with an entry ``data`` (default 1) at each ``(rows, cols)``.
+
+    Built straight into CSR form (indices sorted within rows, int32, float64 data) for
+    ``scipy.sparse.csgraph``, which then takes it as it is: on crack-sized graphs this is
+    about twice as fast as ``csr_matrix((data, (rows, cols)))`` and the conversions csgraph
+    makes of it. A repeated pair is kept as two entries (csgraph's searches do not mind).
+    """
+    rows = np.asarray(rows, dtype=np.int64)
+    cols = np.asarray(cols, dtype=np.int64)
+    order = np.lexsort((cols, rows))
+    indptr = np.zeros(n + 1, dtype=np.int32)
+    np.cumsum(np.bincount(rows, minlength=n), out=indptr[1:])
+    values = np.ones(len(rows)) if data is None else np.asarray(data, dtype=np.float64)[order]
+    return sp.csr_matrix((values, cols[order].astype(np.int32), indptr), shape=(n, n))
+
+
 def bond_ids(lattice: Lattice, broken: object) -> np.ndarray:
     """Sorted, unique broken-bond ids from a boolean mask or a sequence of bond ids.
 
@@ -104,7 +123,7 @@ class CrackGraph:
         rows = np.concatenate([e[:, 0], e[:, 1]])
         cols = np.concatenate([e[:, 1], e[:, 0]])
         data = np.concatenate([b, b]) + 1
-        return sp.csr_matrix((data, (rows, cols)), shape=(n, n))
+        return edge_graph(n, rows, cols, data)
 
 
 def crack_graph(lattice: Lattice, broken: object) -> CrackGraph:
@@ -132,9 +151,7 @@ def _tree_levels(lattice: Lattice, ends: np.ndarray, seam_step: np.ndarray) -> n
     n = lattice.n_nodes
     touched = np.zeros(n, dtype=bool)
     touched[ends.ravel()] = True
-    graph = sp.csr_matrix(
-        (np.ones(len(ends), dtype=np.int8), (ends[:, 0], ends[:, 1])), shape=(n, n)
-    )
+    graph = edge_graph(n, ends[:, 0], ends[:, 1])
     _, label = csgraph.connected_components(graph, directed=False)
     seed_node = int(lattice.bonds[lattice.seed_bond, 0])
     crack_nodes = np.flatnonzero(touched)
@@ -149,7 +166,7 @@ def _tree_levels(lattice: Lattice, ends: np.ndarray, seam_step: np.ndarray) -> n
     virtual = n
     rows = np.concatenate([ends[:, 0], np.full(len(roots), virtual)])
     cols = np.concatenate([ends[:, 1], roots])
-    forest = sp.csr_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(n + 1, n + 1))
+    forest = edge_graph(n + 1, rows, cols)
     _, pred = csgraph.breadth_first_order(forest, virtual, directed=False, return_predecessors=True)
     # Image gained on the tree edge into each node (its predecessor to itself).
     step = np.zeros(n + 1, dtype=np.int64)
@@ -199,7 +216,7 @@ def edge_blocks(n_nodes: int, edges: np.ndarray) -> np.ndarray:
     touched, compact = np.unique(edges, return_inverse=True)
     edges = compact.reshape(-1, 2)
     n = len(touched)
-    simple = sp.csr_matrix((np.ones(m, dtype=np.int8), (edges[:, 0], edges[:, 1])), shape=(n, n))
+    simple = edge_graph(n, edges[:, 0], edges[:, 1])
     _, label = csgraph.connected_components(simple, directed=False)
     reps = np.unique(label, return_index=True)[1]
     # A virtual root joined to one node per component: its edges are bridges, so they
@@ -207,7 +224,7 @@ def edge_blocks(n_nodes: int, edges: np.ndarray) -> np.ndarray:
     root = n
     rows = np.concatenate([edges[:, 0], np.full(len(reps), root)])
     cols = np.concatenate([edges[:, 1], reps])
-    graph = sp.csr_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(n + 1, n + 1))
+    graph = edge_graph(n + 1, rows, cols)
     order, pred = csgraph.depth_first_order(graph, root, directed=False, return_predecessors=True)
     pre = np.empty(n + 1, dtype=np.int64)
     pre[order] = np.arange(n + 1)
