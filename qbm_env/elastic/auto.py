@@ -59,7 +59,7 @@ class AutoSolver(ElasticSolver):
     max_variables : int, optional
         Variables of the intact-lattice update before the first re-anchoring (or, for
         ``beta = 0``, the hand-over to the direct solver); default
-        ``min(1.5 * n_nodes, MAX_VARIABLES)``.
+        :func:`default_max_variables`.
     anchor_variables : int, optional
         Variables of a re-anchored update before the next re-anchoring; default
         ``ANCHOR_VARIABLES``.
