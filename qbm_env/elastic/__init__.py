@@ -1,7 +1,8 @@
 """Elastic solvers: the direct reference and the fast ones, behind one interface.
 
 ``make_solver`` picks one by name: ``"auto"`` (the default: the fast exact Woodbury solver,
-handing over to the direct one once the crack is so dense that a direct solve is cheaper),
+re-anchored on a factorisation of the cracked lattice once the crack is dense; with
+``beta = 0`` handing over to the direct one instead),
 ``"direct"`` (the reference), ``"woodbury"`` (the fast exact one alone) and ``"cg"``
 (approximate, preconditioned conjugate gradients at tolerance ``config.cg_tol``).
 """
