@@ -49,25 +49,19 @@ def time_env(
     env = QBMEnv.from_config(config, **env_options)
     env.reset(seed=seed)
     assert env.sim is not None
-    inner_break, inner_metrics = env.sim.break_bond, env.crack_metrics
-    core = metrics = 0.0
+    spent = {"core": 0.0, "metrics": 0.0}
 
-    def timed_break(bond: int | None) -> int:
-        nonlocal core
-        t = _clock()
-        out = inner_break(bond)
-        core += _clock() - t
-        return out
+    def timed(fn: Any, key: str) -> Any:
+        def wrapper(*args: Any) -> Any:
+            t = _clock()
+            out = fn(*args)
+            spent[key] += _clock() - t
+            return out
 
-    def timed_metrics() -> dict[str, Any]:
-        nonlocal metrics
-        t = _clock()
-        out = inner_metrics()
-        metrics += _clock() - t
-        return out
+        return wrapper
 
-    env.sim.break_bond = timed_break  # type: ignore[method-assign]
-    env.crack_metrics = timed_metrics  # type: ignore[method-assign]
+    env.sim.break_bond = timed(env.sim.break_bond, "core")  # type: ignore[method-assign]
+    env.crack_metrics = timed(env.crack_metrics, "metrics")  # type: ignore[method-assign]
     n = 0
     t0 = _clock()
     while n < steps:
@@ -75,7 +69,7 @@ def time_env(
         n += 1
         if terminated or truncated:
             break
-    return _clock() - t0, core, metrics, n
+    return _clock() - t0, spent["core"], spent["metrics"], n
 
 
 def bench(

@@ -16,25 +16,31 @@ def _private_cache(tmp_path_factory, monkeypatch):
     monkeypatch.setenv("QBM_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "qbm-cache-auto"))
 
 
-def test_beta_zero_switches_to_direct_and_keeps_the_break_sequence():
-    beta, boundary = 0.0, "periodic"
-    cfg = QBMConfig(width=20, height=20, beta=beta, boundary=boundary, eta=0.5)
-    lat = build_lattice(20, 20, boundary)
-    auto = Simulation(cfg, seed=2, solver=AutoSolver(lat, cfg, max_variables=40))
-    ref = Simulation(cfg.replace(solver="direct"), seed=2)
-    switched_at = None
+def _lockstep(cfg, solver, seed, rel):
+    """Run ``solver`` beside the direct one; interface energies within ``rel`` of the largest.
+
+    Returns both simulations and the first step at which ``solver`` ran on the direct one.
+    """
+    auto = Simulation(cfg, seed=seed, solver=solver)
+    ref = Simulation(cfg.replace(solver="direct"), seed=seed)
+    direct_from = None
     while not ref.done:
         bonds = ref.interface
+        v_ref = ref.bond_energy(bonds)
         np.testing.assert_allclose(
-            auto.bond_energy(bonds),
-            ref.bond_energy(bonds),
-            rtol=0,
-            atol=1e-9 * max(ref.bond_energy(bonds).max(), cfg.zero_energy),
+            auto.bond_energy(bonds), v_ref, rtol=0, atol=rel * max(v_ref.max(), cfg.zero_energy)
         )
         assert auto.step() == ref.step()
-        if switched_at is None and isinstance(auto.solver.active, DirectSolver):
-            switched_at = auto.n_steps
+        if direct_from is None and isinstance(solver.active, DirectSolver):
+            direct_from = auto.n_steps
     assert auto.order == ref.order and auto.stop_reason == ref.stop_reason
+    return auto, ref, direct_from
+
+
+def test_beta_zero_switches_to_direct_and_keeps_the_break_sequence():
+    cfg = QBMConfig(width=20, height=20, beta=0.0, eta=0.5)
+    lat = build_lattice(20, 20, "periodic")
+    _, _, switched_at = _lockstep(cfg, AutoSolver(lat, cfg, max_variables=40), 2, 1e-9)
     assert switched_at is not None and switched_at <= 41  # at most two variables per break
 
 
@@ -47,16 +53,8 @@ def test_reanchoring_keeps_the_break_sequence(width, beta, boundary, eta):
     cfg = QBMConfig(width=width, height=width, beta=beta, boundary=boundary, eta=eta)
     lat = build_lattice(width, width, boundary)
     solver = AutoSolver(lat, cfg, max_variables=40, anchor_variables=25)
-    auto = Simulation(cfg, seed=3, solver=solver)
-    ref = Simulation(cfg.replace(solver="direct"), seed=3)
-    while not ref.done:
-        bonds = ref.interface
-        v_ref = ref.bond_energy(bonds)
-        np.testing.assert_allclose(
-            auto.bond_energy(bonds), v_ref, rtol=0, atol=1e-11 * max(v_ref.max(), cfg.zero_energy)
-        )
-        assert auto.step() == ref.step()
-    assert auto.order == ref.order and auto.stop_reason == ref.stop_reason
+    auto, ref, direct_from = _lockstep(cfg, solver, 3, 1e-11)
+    assert direct_from is None
     assert abs(auto.elastic_energy() - ref.elastic_energy()) <= 1e-12 * solver.active.energy0
     assert solver.n_anchors >= ref.n_steps // 13 - 2
 

@@ -246,21 +246,26 @@ def test_factor_green_equals_periodic_table():
     np.testing.assert_allclose(a, table.pairs(q.ravel(), p.ravel()).transpose(0, 2, 1), atol=1e-14)
 
 
-def test_column_store_reset_keeps_exactness(monkeypatch):
-    """A new realization empties an outgrown column store; a run in progress stays exact."""
+@pytest.mark.parametrize(
+    "boundary, green_class, seed",
+    [("free", wb.FactorGreen, 3), ("periodic", wb.LazyPeriodicGreen, 4)],
+)
+def test_column_store_reset_keeps_exactness(monkeypatch, boundary, green_class, seed):
+    """A new realization empties an outgrown store of responses (per node, or of row-0
+    sources); a run in progress stays exact."""
     monkeypatch.setattr(wb, "COLUMN_STORE_MAX_BYTES", 1)
-    cfg = QBMConfig(width=14, height=12, boundary="free")
-    lat = build_lattice(14, 12, "free")
-    green = wb.FactorGreen(lat, cfg.alpha, cfg.beta)
-    ref = Simulation(cfg.replace(solver="direct"), seed=3)
-    fast = Simulation(cfg, seed=3, solver=WoodburySolver(lat, cfg, green=green))
+    cfg = QBMConfig(width=14, height=12, boundary=boundary)
+    lat = build_lattice(14, 12, boundary)
+    green = green_class(lat, cfg.alpha, cfg.beta)
+    ref = Simulation(cfg.replace(solver="direct"), seed=seed)
+    fast = Simulation(cfg, seed=seed, solver=WoodburySolver(lat, cfg, green=green))
     while not ref.done:
         np.testing.assert_allclose(
             fast.bond_energy(), ref.bond_energy(), rtol=0, atol=TOL * ref.bond_energy().max()
         )
         if ref.n_steps % 10 == 5:
             WoodburySolver(lat, cfg, green=green)  # another realization starts: store emptied
-            assert green._n_slots == 1
+            assert green.n_stored_sources == 0
         assert ref.step() == fast.step()
     assert fast.order == ref.order
 
@@ -351,25 +356,6 @@ def test_lazy_periodic_same_break_sequence_as_direct(width, height, beta, eta, s
         assert fast.solver.green.n_solved_sources <= width - 2
     finally:
         wb.clear_memory_cache()
-
-
-def test_lazy_periodic_store_reset_keeps_exactness(monkeypatch):
-    """A new realization empties an outgrown store of row-0 responses; runs stay exact."""
-    monkeypatch.setattr(wb, "COLUMN_STORE_MAX_BYTES", 1)
-    cfg = QBMConfig(width=14, height=12)
-    lat = build_lattice(14, 12, "periodic")
-    green = wb.LazyPeriodicGreen(lat, cfg.alpha, cfg.beta)
-    ref = Simulation(cfg.replace(solver="direct"), seed=4)
-    fast = Simulation(cfg, seed=4, solver=WoodburySolver(lat, cfg, green=green))
-    while not ref.done:
-        np.testing.assert_allclose(
-            fast.bond_energy(), ref.bond_energy(), rtol=0, atol=TOL * ref.bond_energy().max()
-        )
-        if ref.n_steps % 10 == 5:
-            WoodburySolver(lat, cfg, green=green)  # another realization starts: store emptied
-            assert green.n_stored_sources == 0
-        assert ref.step() == fast.step()
-    assert fast.order == ref.order
 
 
 def test_make_solver_names():
