@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+import scipy.sparse.csgraph as csgraph
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -28,6 +29,7 @@ from qbm_env.measure import (
     unwrap,
 )
 from qbm_env.measure.acceptance import acceptance_ratio, acceptance_step, bin_edges
+from qbm_env.measure.crack import edge_graph, walk_graph
 
 
 # --------------------------------------------------------------------------- helpers
@@ -393,6 +395,25 @@ def test_edge_blocks_match_networkx():
         }
         ours = {frozenset(tuple(sorted(e)) for e in comp) for comp in ours}
         assert ours == ref
+
+
+def test_directed_search_of_the_walk_graph_is_the_undirected_search():
+    """walk_graph's claim: csgraph's directed BFS / DFS of it visit nodes in the order, and
+    build the tree, of its undirected searches of edge_graph (repeated pairs included)."""
+    rng = np.random.default_rng(8)
+    for _ in range(40):
+        n = int(rng.integers(2, 60))
+        m = int(rng.integers(1, 3 * n))
+        rows, cols = rng.integers(0, n, m), rng.integers(0, n, m)
+        keep = rows != cols
+        rows, cols = rows[keep], cols[keep]
+        plain, walk = edge_graph(n, rows, cols), walk_graph(n, rows, cols)
+        start = int(rng.integers(n))
+        for search in (csgraph.breadth_first_order, csgraph.depth_first_order):
+            order, pred = search(plain, start, directed=False, return_predecessors=True)
+            order2, pred2 = search(walk, start, directed=True, return_predecessors=True)
+            assert np.array_equal(order, order2)
+            assert np.array_equal(pred, pred2)
 
 
 def test_rejects_periodic_height_two_and_bad_bonds():

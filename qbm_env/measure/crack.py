@@ -41,6 +41,27 @@ def edge_graph(
     return sp.csr_matrix((values, cols[order].astype(np.int32), indptr), shape=(n, n))
 
 
+def walk_graph(n: int, rows: np.ndarray, cols: np.ndarray) -> sp.csr_matrix:
+    """The edges ``(rows, cols)`` both ways, for csgraph's *directed* traversals.
+
+    Row ``v`` lists ``v``'s out-neighbours (increasing), then its in-neighbours
+    (increasing): the order in which ``scipy.sparse.csgraph``'s undirected breadth- and
+    depth-first searches of :func:`edge_graph` ``(n, rows, cols)`` visit them (they scan
+    the graph's row, then its transpose's). A directed search of this graph therefore
+    visits the same nodes in the same order and builds the same tree, without the
+    transpose an undirected call makes each time (most of its cost on crack-sized graphs).
+    """
+    rows = np.asarray(rows, dtype=np.int64)
+    cols = np.asarray(cols, dtype=np.int64)
+    tail = np.concatenate([rows, cols])
+    head = np.concatenate([cols, rows])
+    inward = np.repeat(np.array([False, True]), len(rows))
+    order = np.lexsort((head, inward, tail))
+    indptr = np.zeros(n + 1, dtype=np.int32)
+    np.cumsum(np.bincount(tail, minlength=n), out=indptr[1:])
+    return sp.csr_matrix((np.ones(len(tail)), head[order].astype(np.int32), indptr), shape=(n, n))
+
+
 def bond_ids(lattice: Lattice, broken: object) -> np.ndarray:
     """Sorted, unique broken-bond ids from a boolean mask or a sequence of bond ids.
 
@@ -146,28 +167,26 @@ def _tree_levels(lattice: Lattice, ends: np.ndarray, seam_step: np.ndarray) -> n
     Each component's root keeps image 0: the seed bond's visited node for the component
     holding the seed; for any other one, as if it had grown from its middle, the node
     nearest row ``H/2`` (lowest id on ties). A virtual node joined to every root lets one
-    breadth-first search cover the whole forest.
+    breadth-first search cover the whole forest. A crack grown by the dynamics is one
+    piece around the seed: then the search from the seed node alone gives that same tree.
     """
     n = lattice.n_nodes
+    virtual = n
     touched = np.zeros(n, dtype=bool)
     touched[ends.ravel()] = True
-    graph = edge_graph(n, ends[:, 0], ends[:, 1])
-    _, label = csgraph.connected_components(graph, directed=False)
-    seed_node = int(lattice.bonds[lattice.seed_bond, 0])
     crack_nodes = np.flatnonzero(touched)
-    first = {}
-    if touched[seed_node]:
-        first[int(label[seed_node])] = seed_node
-    middle = np.abs(crack_nodes // lattice.width - lattice.height // 2)
-    by_middle = crack_nodes[np.lexsort((crack_nodes, middle))]
-    for v in by_middle[np.unique(label[by_middle], return_index=True)[1]]:
-        first.setdefault(int(label[v]), int(v))
-    roots = np.array(sorted(first.values()), dtype=np.int64)
-    virtual = n
-    rows = np.concatenate([ends[:, 0], np.full(len(roots), virtual)])
-    cols = np.concatenate([ends[:, 1], roots])
-    forest = edge_graph(n + 1, rows, cols)
-    _, pred = csgraph.breadth_first_order(forest, virtual, directed=False, return_predecessors=True)
+    seed_node = int(lattice.bonds[lattice.seed_bond, 0])
+    seeded = bool(touched[seed_node])
+    walk = walk_graph(n, ends[:, 0], ends[:, 1])
+    pred: np.ndarray | None = None
+    if seeded:
+        reached, tree = csgraph.breadth_first_order(
+            walk, seed_node, directed=True, return_predecessors=True
+        )
+        if len(reached) == len(crack_nodes):
+            pred = np.append(tree, -9999)  # the virtual node: outside the tree
+    if pred is None:
+        pred = _forest_predecessors(lattice, ends, walk, crack_nodes, seed_node, seeded)
     # Image gained on the tree edge into each node (its predecessor to itself).
     step = np.zeros(n + 1, dtype=np.int64)
     i, j = ends[:, 0], ends[:, 1]
@@ -184,6 +203,34 @@ def _tree_levels(lattice: Lattice, ends: np.ndarray, seam_step: np.ndarray) -> n
         acc = acc + acc[up]
         up = up[up]
     return acc[:n]
+
+
+def _forest_predecessors(
+    lattice: Lattice,
+    ends: np.ndarray,
+    walk: sp.csr_matrix,
+    crack_nodes: np.ndarray,
+    seed_node: int,
+    seeded: bool,
+) -> np.ndarray:
+    """Breadth-first predecessors from a virtual node (id ``n_nodes``) joined to every root."""
+    n = lattice.n_nodes
+    # The strong components of the both-ways graph are the crack's components.
+    _, label = csgraph.connected_components(walk, directed=True, connection="strong")
+    first = {}
+    if seeded:
+        first[int(label[seed_node])] = seed_node
+    middle = np.abs(crack_nodes // lattice.width - lattice.height // 2)
+    by_middle = crack_nodes[np.lexsort((crack_nodes, middle))]
+    for v in by_middle[np.unique(label[by_middle], return_index=True)[1]]:
+        first.setdefault(int(label[v]), int(v))
+    roots = np.array(sorted(first.values()), dtype=np.int64)
+    virtual = n
+    rows = np.concatenate([ends[:, 0], np.full(len(roots), virtual)])
+    cols = np.concatenate([ends[:, 1], roots])
+    forest = walk_graph(n + 1, rows, cols)
+    _, pred = csgraph.breadth_first_order(forest, virtual, directed=True, return_predecessors=True)
+    return pred
 
 
 def edge_blocks(n_nodes: int, edges: np.ndarray) -> np.ndarray:
@@ -216,16 +263,15 @@ def edge_blocks(n_nodes: int, edges: np.ndarray) -> np.ndarray:
     touched, compact = np.unique(edges, return_inverse=True)
     edges = compact.reshape(-1, 2)
     n = len(touched)
-    simple = edge_graph(n, edges[:, 0], edges[:, 1])
-    _, label = csgraph.connected_components(simple, directed=False)
-    reps = np.unique(label, return_index=True)[1]
-    # A virtual root joined to one node per component: its edges are bridges, so they
-    # change no block of the real graph, and one search covers every component.
+    # A virtual root joined to every node, lowest first: the search enters each component
+    # once, at its lowest node, from the root (the root's other edges meet nodes already
+    # visited), so the tree's root edges are bridges that change no block of the real
+    # graph, and one search covers every component.
     root = n
-    rows = np.concatenate([edges[:, 0], np.full(len(reps), root)])
-    cols = np.concatenate([edges[:, 1], reps])
-    graph = edge_graph(n + 1, rows, cols)
-    order, pred = csgraph.depth_first_order(graph, root, directed=False, return_predecessors=True)
+    rows = np.concatenate([edges[:, 0], np.full(n, root)])
+    cols = np.concatenate([edges[:, 1], np.arange(n)])
+    graph = walk_graph(n + 1, rows, cols)
+    order, pred = csgraph.depth_first_order(graph, root, directed=True, return_predecessors=True)
     pre = np.empty(n + 1, dtype=np.int64)
     pre[order] = np.arange(n + 1)
     u, w = edges[:, 0], edges[:, 1]

@@ -27,11 +27,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
 
 from qbm_env.lattice import Lattice
-from qbm_env.measure.crack import CrackGraph, crack_graph, edge_blocks, period_shift
+from qbm_env.measure.crack import CrackGraph, crack_graph, edge_blocks, edge_graph, period_shift
 
 
 @dataclass(frozen=True)
@@ -92,8 +91,9 @@ def backbone_mask(graph: CrackGraph) -> np.ndarray:
     n = lat.n_nodes
     if lat.boundary == "periodic":
         block = edge_blocks(n, graph.ends)
-        winding = np.unique(block[graph.delta != 0])
-        return np.isin(block, winding)
+        winding = np.zeros(int(block.max()) + 1, dtype=bool)
+        winding[block[graph.delta != 0]] = True
+        return winding[block]
     nodes = graph.nodes
     row = nodes // lat.width
     bottom, top = nodes[row == 0], nodes[row == lat.height - 1]
@@ -152,10 +152,11 @@ def _free_path(graph: CrackGraph) -> ChemicalPath | None:
     bottom, top = nodes[row == 0], nodes[row == lat.height - 1]
     if len(bottom) == 0 or len(top) == 0:
         return None
-    adj = graph.adjacency()
+    # The adjacency holds both directions: a directed search of it is the undirected one,
+    # without the transpose csgraph would build.
     dist, pred, _ = csgraph.dijkstra(
-        adj,
-        directed=False,
+        graph.adjacency(),
+        directed=True,
         indices=bottom,
         unweighted=True,
         min_only=True,
@@ -172,7 +173,7 @@ def _free_path(graph: CrackGraph) -> ChemicalPath | None:
         length=len(seq_arr) - 1,
         nodes=seq_arr,
         coords=graph.coords[seq_arr],
-        bonds=_bonds_between(adj, seq_arr[:-1], seq_arr[1:]),
+        bonds=_bonds_between(graph, seq_arr[:-1], seq_arr[1:]),
         periodic=False,
     )
 
@@ -211,12 +212,11 @@ def _winding_cycle(graph: CrackGraph, mask: np.ndarray) -> ChemicalPath:
     path_rows = urow[seq % nb] + image * H
     image = image + round((int(urow.min()) - int(path_rows.min())) / H)
     coords = graph.coords[node_seq] + image[:, None] * period_shift(lat)
-    adj = graph.adjacency(mask)
     return ChemicalPath(
         length=len(node_seq) - 1,
         nodes=node_seq,
         coords=coords,
-        bonds=_bonds_between(adj, node_seq[:-1], node_seq[1:]),
+        bonds=_bonds_between(graph, node_seq[:-1], node_seq[1:]),
         periodic=True,
     )
 
@@ -237,24 +237,29 @@ def _straight_first(
     it climbing, rows ``row0 + 1, ..., row0 + H`` in turn. When the sweep finds one, the
     first cover search returns it and the lower bound ends the search.
     """
-    n_src = len(sources)
-    n_words = (n_src + 63) // 64
     climb = urow[local[:, 1]] + delta * H - urow[local[:, 0]]
-    lower = np.where(climb > 0, local[:, 0], local[:, 1])
-    upper = np.where(climb > 0, local[:, 1], local[:, 0])
     up = climb != 0
-    lower, upper = lower[up], upper[up]
-    by_row = rows_mod[lower]
-    reach = np.zeros((len(urow), n_words), dtype=np.uint64)
-    bit = np.arange(n_src)
-    one = np.left_shift(np.uint64(1), (bit % 64).astype(np.uint64))
-    reach[sources, bit // 64] = one
+    lower = np.where(climb > 0, local[:, 0], local[:, 1])[up]
+    upper = np.where(climb > 0, local[:, 1], local[:, 0])[up]
+    # Climbing bonds grouped by the row of their lower end, nodes by their row.
+    by_row = np.argsort(rows_mod[lower], kind="stable")
+    bond_start = np.searchsorted(rows_mod[lower][by_row], np.arange(H + 1)).tolist()
+    lower_l, upper_l = lower[by_row].tolist(), upper[by_row].tolist()
+    node_row = np.argsort(rows_mod, kind="stable")
+    node_start = np.searchsorted(rows_mod[node_row], np.arange(H + 1)).tolist()
+    node_row_l = node_row.tolist()
+    # Bit i of reach[v]: source i reaches v climbing (Python ints: any number of sources).
+    reach = [0] * len(urow)
+    for i, v in enumerate(sources.tolist()):
+        reach[v] = 1 << i
     for t in range(H):
         r = (row0 + t) % H
-        sel = by_row == r
-        reach[rows_mod == (r + 1) % H] = 0
-        np.bitwise_or.at(reach, upper[sel], reach[lower[sel]])
-    closes = (reach[sources, bit // 64] & one) != 0
+        r1 = (r + 1) % H
+        for v in node_row_l[node_start[r1] : node_start[r1 + 1]]:
+            reach[v] = 0
+        for e in range(bond_start[r], bond_start[r + 1]):
+            reach[upper_l[e]] |= reach[lower_l[e]]
+    closes = np.array([(reach[v] >> i) & 1 for i, v in enumerate(sources.tolist())], dtype=bool)
     return np.concatenate([sources[closes], sources[~closes]])
 
 
@@ -277,13 +282,9 @@ def _cycle_in_cover(
         cols.append(k2[ok] * nb + local[ok, 1])
     r = np.concatenate(rows)
     c = np.concatenate(cols)
-    # Both directions stored, float64, canonical CSR: csgraph then uses the matrix as it
-    # is instead of converting (and transposing) it on every call.
-    cover = sp.csr_matrix(
-        (np.ones(2 * len(r)), (np.concatenate([r, c]), np.concatenate([c, r]))),
-        shape=(n_img * nb, n_img * nb),
-    )
-    cover.sum_duplicates()
+    # Both directions stored, float64, canonical CSR (a cover has no repeated pair):
+    # csgraph then uses the matrix as it is instead of converting it on every call.
+    cover = edge_graph(n_img * nb, np.concatenate([r, c]), np.concatenate([c, r]))
     best_len = np.inf
     best_seq: np.ndarray | None = None
     chunk = max(1, 2_000_000 // (n_img * nb))
@@ -316,8 +317,10 @@ def _cycle_in_cover(
     return int(best_len), best_seq
 
 
-def _bonds_between(adj: sp.csr_matrix, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Bond ids joining consecutive nodes (the adjacency stores bond id + 1)."""
-    if len(a) == 0:
-        return np.zeros(0, dtype=np.int64)
-    return np.asarray(adj[a, b]).ravel().astype(np.int64) - 1
+def _bonds_between(graph: CrackGraph, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Bond ids joining consecutive nodes ``a[k] -- b[k]`` (one bond per node pair)."""
+    n = graph.lattice.n_nodes
+    keys = graph.ends.min(axis=1) * n + graph.ends.max(axis=1)
+    order = np.argsort(keys)
+    want = np.minimum(a, b) * n + np.maximum(a, b)
+    return graph.bonds[order[np.searchsorted(keys[order], want)]]
