@@ -101,6 +101,7 @@ class Simulation:
         self._pending: np.ndarray = np.zeros(0, dtype=np.int64)
         self._interface_cache: np.ndarray | None = None
         self._logy_cache: np.ndarray | None = None
+        self._energy_cache: float | None = None
         self._break(self.lattice.seed_bond)
         self._check_stop()
 
@@ -159,8 +160,16 @@ class Simulation:
         return int(self.interface[int(np.argmin(logy))])
 
     def elastic_energy(self) -> float:
-        """Total elastic energy of the current equilibrium (NaN when ``eta = 0``)."""
-        return float("nan") if self.solver is None else self.solver.elastic_energy()
+        """Total elastic energy of the current equilibrium (NaN when ``eta = 0``).
+
+        Computed once per state, by the break that made it (unless that break stopped the
+        run): the next break records it, and an env reads it for its reward in between.
+        """
+        if self.solver is None:
+            return float("nan")
+        if self._energy_cache is None:
+            self._energy_cache = float(self.solver.elastic_energy())
+        return self._energy_cache
 
     # ----------------------------------------------------------------- dynamics
     def step(self) -> int:
@@ -172,7 +181,9 @@ class Simulation:
 
         Records the step, then checks the stop conditions of MODEL.md §4 in the order
         ``disconnected``, ``unloaded`` (no interface bond with finite ``y``; this solves the
-        equilibrium that the next step needs anyway), ``max_steps``. Returns the bond broken.
+        equilibrium that the next step needs anyway), ``max_steps``; a run that goes on
+        also gets the new state's elastic energy (recorded by the next step). Returns the
+        bond broken.
 
         Raises
         ------
@@ -199,6 +210,8 @@ class Simulation:
         self._break(int(bond))
         self.history.broken.append(int(bond))
         self._check_stop()
+        if not self.done and self.solver is not None:
+            self.elastic_energy()  # the new state's energy, which the next step records
         return int(bond)
 
     def run(self, progress: Callable[[Simulation], None] | None = None) -> Simulation:
@@ -224,6 +237,7 @@ class Simulation:
             self.solver.on_break(bond)
         self._interface_cache = None
         self._logy_cache = None
+        self._energy_cache = None
 
     def _check_stop(self) -> None:
         if self._disconnected():

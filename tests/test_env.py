@@ -212,6 +212,12 @@ def test_masks_match_the_observation_and_name_loaded_interface_bonds(kind):
         assert np.isfinite(cand.log_y).all()
         for a, b in zip(cand.actions, cand.bonds, strict=True):
             assert env.action_of_bond(int(b)) == a
+        view, kind_ = env.unwrapped._view, env.unwrapped.observation_kind
+        every = np.arange(len(view.bonds))
+        index = env.unwrapped._index
+        assert [kind_.action_at(int(p), view, index) for p in every] == list(
+            kind_.action(every, view, index)
+        )
         obs, *_ = env.step(env.action_candidates().actions[0])
 
 

@@ -61,11 +61,17 @@ class InterfaceView(NamedTuple):
         ``log(max(V, floor) / V_ref)``; 0 when ``eta = 0`` (no elastic solve is made).
     log_y_rel : ndarray
         ``log_threshold - (eta/2) log_energy``: ``log(y / y_ref)``, finite for every bond.
+    log_y_gap : ndarray
+        ``log y - log y_min`` (>= 0) from ``log_y_rel``: finite (zero-energy bonds use the
+        clamped energy); all 0 when no bond is loaded.
     extremal : int
         Index (into ``bonds``) of the extremal bond: smallest ``log y``, ties to the lowest
         bond id; -1 if no bond is loaded.
     log_y_min : float
         Its ``log y`` (NaN if none).
+    features : ndarray, shape (4, n)
+        The rows ``log_energy, log_threshold, log_y_rel, log_y_gap`` (the arrays above are
+        its rows), so that an observation copies them in one go.
     """
 
     bonds: np.ndarray
@@ -74,15 +80,10 @@ class InterfaceView(NamedTuple):
     log_threshold: np.ndarray
     log_energy: np.ndarray
     log_y_rel: np.ndarray
+    log_y_gap: np.ndarray
     extremal: int
     log_y_min: float
-
-    @property
-    def log_y_gap(self) -> np.ndarray:
-        """``log y - log y_min`` (>= 0), finite (zero-energy bonds use the clamped energy)."""
-        if self.extremal < 0:
-            return np.zeros(len(self.bonds))
-        return np.maximum(self.log_y_rel - self.log_y_rel[self.extremal], 0.0)
+    features: np.ndarray
 
 
 def reference_energy(config: QBMConfig) -> float:
@@ -107,32 +108,50 @@ class ViewReader:
         self.log_v_floor = math.log(config.zero_energy) - log_v_ref
 
     def __call__(self, sim: Simulation) -> InterfaceView:
-        bonds = sim.on_interface.nonzero()[0]  # = sim.interface, increasing (and faster)
+        bonds = sim.interface  # increasing; cached by the dynamics for this state
+        n = len(bonds)
         log_x = sim.log_x[bonds]
-        log_threshold = log_x - self.log_x_sup
+        features = np.empty((4, n))
+        log_energy, log_threshold, log_y_rel, log_y_gap = features
+        np.subtract(log_x, self.log_x_sup, out=log_threshold)
         eta = self.eta
         if eta == 0:
             log_y = log_x
-            log_energy = np.zeros(len(bonds))
-            log_y_rel = log_threshold
+            log_energy.fill(0.0)
+            log_y_rel[:] = log_threshold
         else:
             if sim.stop_reason == "disconnected":
-                log_y = np.full(len(bonds), np.inf)
+                log_y = np.full(n, np.inf)
             else:
                 log_y = sim.log_y()
             # log x - (+inf) = -inf for a zero-energy bond, which the floor then replaces.
-            log_energy = log_x - log_y
+            np.subtract(log_x, log_y, out=log_energy)
             log_energy *= 2.0 / eta
             log_energy -= self.log_v_ref
             np.maximum(log_energy, self.log_v_floor, out=log_energy)
-            log_y_rel = log_threshold - (0.5 * eta) * log_energy
+            np.multiply(log_energy, 0.5 * eta, out=log_y_rel)
+            np.subtract(log_threshold, log_y_rel, out=log_y_rel)
         loaded = np.isfinite(log_y)
-        extremal = int(log_y.argmin()) if len(bonds) else -1
+        extremal = int(log_y.argmin()) if n else -1
         log_y_min = float(log_y[extremal]) if extremal >= 0 else math.nan
         if not math.isfinite(log_y_min):
             extremal, log_y_min = -1, math.nan
+        if extremal >= 0:
+            np.subtract(log_y_rel, log_y_rel[extremal], out=log_y_gap)
+            np.maximum(log_y_gap, 0.0, out=log_y_gap)
+        else:
+            log_y_gap.fill(0.0)
         return InterfaceView(
-            bonds, log_y, loaded, log_threshold, log_energy, log_y_rel, extremal, log_y_min
+            bonds,
+            log_y,
+            loaded,
+            log_threshold,
+            log_energy,
+            log_y_rel,
+            log_y_gap,
+            extremal,
+            log_y_min,
+            features,
         )
 
 
@@ -211,6 +230,10 @@ class ObservationKind(ABC):
     @abstractmethod
     def action(self, positions: np.ndarray, view: InterfaceView, index: Any) -> np.ndarray:
         """Actions naming the bonds at ``positions`` of ``view.bonds`` (-1: no such action)."""
+
+    def action_at(self, position: int, view: InterfaceView, index: Any) -> int:
+        """:meth:`action` of one position."""
+        return int(self.action(np.array([position]), view, index)[0])
 
     @abstractmethod
     def observe(self, sim: Simulation, view: InterfaceView, index: Any) -> Any:
@@ -292,25 +315,24 @@ class InterfaceObservation(ObservationKind):
     def action(self, positions: np.ndarray, view: InterfaceView, index: Any) -> np.ndarray:
         return np.asarray(positions, dtype=np.int64)
 
+    def action_at(self, position: int, view: InterfaceView, index: Any) -> int:
+        return int(position)
+
     def observe(self, sim: Simulation, view: InterfaceView, index: Any) -> dict[str, Any]:
         n = len(view.bonds)
         b = view.bonds
         floats = np.zeros((len(self.FLOAT_KEYS), self.capacity), dtype=np.float32)
         block = floats[:, :n]
-        block[0] = view.log_energy
-        block[1] = view.log_threshold
-        block[2] = view.log_y_rel
-        block[3] = view.log_y_gap
+        block[:4] = view.features  # log_energy, log_threshold, log_y, log_y_gap
         block[4:] = np.take(self._geometry_t, b, axis=1)  # take: faster than fancy indexing
         if self._may_leave_bounds:
             np.clip(block, self._low, self._high, out=block)
         flags = np.zeros((2, self.capacity), dtype=np.int8)
         flags[1, :n] = view.loaded
         if sim.config.eta > 0:
-            flags[0, :n] = ~view.loaded
-        bond_id = np.empty(self.capacity, dtype=np.int64)
+            np.logical_not(view.loaded, out=flags[0, :n])
+        bond_id = np.full(self.capacity, -1, dtype=np.int64)
         bond_id[:n] = b
-        bond_id[n:] = -1
         obs: dict[str, Any] = dict(zip(self.FLOAT_KEYS, floats, strict=True))
         obs["zero_energy"] = flags[0]
         obs["mask"] = flags[1]
@@ -375,6 +397,10 @@ class CandidatesObservation(ObservationKind):
         slot[index] = np.arange(len(index))
         return slot[np.asarray(positions, dtype=np.int64)]
 
+    def action_at(self, position: int, view: InterfaceView, index: np.ndarray) -> int:
+        hit = np.flatnonzero(index == position)
+        return int(hit[0]) if len(hit) else -1
+
     def observe(self, sim: Simulation, view: InterfaceView, index: np.ndarray) -> np.ndarray:
         rows = np.zeros((self.k, len(self.FEATURES)), dtype=np.float32)
         m = len(index)
@@ -438,6 +464,9 @@ class ImageObservation(ObservationKind):
 
     def action(self, positions: np.ndarray, view: InterfaceView, index: Any) -> np.ndarray:
         return view.bonds[np.asarray(positions, dtype=np.int64)]
+
+    def action_at(self, position: int, view: InterfaceView, index: Any) -> int:
+        return int(view.bonds[position])
 
     def observe(self, sim: Simulation, view: InterfaceView, index: Any) -> np.ndarray:
         lat = self.lattice

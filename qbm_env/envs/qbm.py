@@ -284,7 +284,7 @@ class QBMEnv(gym.Env[Any, np.int64]):
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
         sim = self._running()
         view = self._view
-        a = int(np.asarray(action).item())
+        a = action if type(action) is int else int(np.asarray(action).item())
         kind = self.observation_kind
         pos = kind.position(a, view, self._index) if 0 <= a < kind.n_actions else -1
         valid = pos >= 0 and bool(view.loaded[pos])
@@ -372,7 +372,7 @@ class QBMEnv(gym.Env[Any, np.int64]):
         """The action that breaks the extremal bond (smallest ``y``, ties: lowest bond id)."""
         self._running()
         view = self._view
-        return int(self.observation_kind.action(np.array([view.extremal]), view, self._index)[0])
+        return self.observation_kind.action_at(view.extremal, view, self._index)
 
     def action_candidates(self) -> ActionCandidates:
         """The valid actions of the current state, with the bonds' ``y``, energy and threshold.
@@ -402,7 +402,7 @@ class QBMEnv(gym.Env[Any, np.int64]):
         pos = int(np.searchsorted(v.bonds, bond))
         if sim.done or pos >= len(v.bonds) or v.bonds[pos] != bond or not v.loaded[pos]:
             return -1
-        return int(self.observation_kind.action(np.array([pos]), v, self._index)[0])
+        return self.observation_kind.action_at(pos, v, self._index)
 
     def crack_metrics(self) -> dict[str, Any]:
         """Metrics of the crack so far: :data:`BASIC_METRICS` and those of ``metrics``.
