@@ -24,12 +24,14 @@ from qbm_env.measure import (
     ensemble_roughness,
     fit_loglog,
     fit_roughness,
+    length_of,
     measure_crack,
     roughness,
     unwrap,
 )
 from qbm_env.measure.acceptance import acceptance_ratio, acceptance_step, bin_edges
 from qbm_env.measure.crack import edge_graph, walk_graph
+from qbm_env.measure.paths import path_of
 
 
 # --------------------------------------------------------------------------- helpers
@@ -371,6 +373,7 @@ def test_backbone_and_chemical_length_match_brute_force_on_random_cracks(boundar
         assert sorted(backbone(lat, crack)) == ref_bb
         cp = chemical_path(lat, crack)
         assert (None if cp is None else cp.length) == ref_len
+        assert length_of(crack_graph(lat, crack)) == ref_len
         if cp is not None:
             n_checked += 1
             assert set(cp.bonds) <= set(crack)
@@ -379,6 +382,19 @@ def test_backbone_and_chemical_length_match_brute_force_on_random_cracks(boundar
                 n in e for n, e in zip(cp.nodes[:-1], ends, strict=True)
             )
     assert n_checked > 10
+
+
+@pytest.mark.parametrize("boundary", ["free", "periodic"])
+def test_length_alone_is_the_paths_length(boundary):
+    """length_of (whole crack, breadth-first) against path_of (backbone, Dijkstra)."""
+    rng = np.random.default_rng(3)
+    for width, height in [(8, 8), (16, 16), (12, 20), (20, 8)]:
+        lat = build_lattice(width, height, boundary)
+        for frac in (0.1, 0.3, 0.45, 0.6, 0.8):
+            for _ in range(4):
+                graph = crack_graph(lat, np.flatnonzero(rng.random(lat.n_bonds) < frac))
+                path = path_of(graph)
+                assert length_of(graph) == (None if path is None else path.length)
 
 
 def test_edge_blocks_match_networkx():

@@ -41,7 +41,14 @@ from qbm_env.measure.crack import (
     graph_points,
     unwrap,
 )
-from qbm_env.measure.paths import ChemicalPath, backbone, backbone_mask, chemical_path, path_of
+from qbm_env.measure.paths import (
+    ChemicalPath,
+    backbone,
+    backbone_mask,
+    chemical_path,
+    length_of,
+    path_of,
+)
 from qbm_env.measure.roughness import (
     default_windows,
     ensemble_roughness,
@@ -75,6 +82,7 @@ __all__ = [
     "ensemble_roughness",
     "fit_loglog",
     "fit_roughness",
+    "length_of",
     "measure_crack",
     "offered_bonds",
     "roughness",
@@ -193,7 +201,7 @@ def measure_crack(
             out.update(_box_fields("D_f", box_count(graph_points(graph, kind), L, **box_kw)))
         on_bb: np.ndarray | None = None
         if names & {"backbone_size", "D_B"} or (
-            lat.boundary == "periodic" and names & {"chemical_length", "D_C", "chi"}
+            lat.boundary == "periodic" and names & {"D_C", "chi"}
         ):
             on_bb = backbone_mask(graph)
             if "backbone_size" in names:
@@ -205,7 +213,9 @@ def measure_crack(
                     else None
                 )
                 out.update(_box_fields("D_B", bc))
-        if names & {"chemical_length", "D_C", "chi"}:
+        if "chemical_length" in names and not names & {"D_C", "chi"}:
+            out["chemical_length"] = length_of(graph)  # the length alone: no path built
+        elif names & {"chemical_length", "D_C", "chi"}:
             path = path_of(graph, on_bb)
             if "chemical_length" in names:
                 out["chemical_length"] = None if path is None else int(path.length)

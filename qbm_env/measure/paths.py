@@ -27,10 +27,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
 
 from qbm_env.lattice import Lattice
-from qbm_env.measure.crack import CrackGraph, crack_graph, edge_blocks, edge_graph, period_shift
+from qbm_env.measure.crack import CrackGraph, crack_graph, edge_blocks, period_shift
 
 
 @dataclass(frozen=True)
@@ -145,6 +146,25 @@ def path_of(graph: CrackGraph, on_backbone: np.ndarray | None = None) -> Chemica
     return _winding_cycle(graph, mask)
 
 
+def length_of(graph: CrackGraph) -> int | None:
+    """The chemical length alone: ``path_of(graph).length`` without building the path.
+
+    Periodic: the shortest once-winding cycle is searched for on the whole crack instead
+    of its backbone (it lies on the backbone anyway: a shortest closed walk that winds
+    once is a simple cycle) by breadth-first searches, which give the same length as the
+    path's Dijkstra search without its tie rule, and no backbone is computed.
+    """
+    if len(graph.bonds) == 0:
+        return None
+    if graph.lattice.boundary == "free":
+        path = _free_path(graph)
+        return None if path is None else path.length
+    if not graph.delta.any():
+        return None  # no cycle of the crack winds around the period
+    (length, _), _ = _cover_search(graph, None, want_path=False)
+    return length
+
+
 def _free_path(graph: CrackGraph) -> ChemicalPath | None:
     lat = graph.lattice
     nodes = graph.nodes
@@ -181,31 +201,9 @@ def _free_path(graph: CrackGraph) -> ChemicalPath | None:
 def _winding_cycle(graph: CrackGraph, mask: np.ndarray) -> ChemicalPath:
     lat = graph.lattice
     H = lat.height
-    ends = graph.ends[mask]
-    delta = graph.delta[mask]
-    # Compact numbering of the backbone nodes.
-    nodes, local = np.unique(ends, return_inverse=True)
-    local = local.reshape(-1, 2)
+    (length, seq), (nodes, urow, K) = _cover_search(graph, mask, want_path=True)
+    assert seq is not None
     nb = len(nodes)
-    urow = nodes // lat.width + graph.level[nodes] * H  # unwrapped row
-    span = int(urow.max() - urow.min())
-    rows_mod = nodes // lat.width
-    counts = np.bincount(rows_mod, minlength=H)
-    counts[counts == 0] = np.iinfo(np.int64).max
-    row0 = int(np.argmin(counts))
-    sources = np.flatnonzero(rows_mod == row0)
-    sources = _straight_first(local, delta, urow, rows_mod, sources, row0, H)
-    K = max(1, math.ceil(span / H))
-    while True:
-        best = _cycle_in_cover(local, delta, nb, sources, K, H)
-        length = best[0]
-        # A path leaving images -K .. K+1 climbs from its start height past
-        # min(urow) + (K+2) H, or sinks below max(urow) - (K+1) H, and must come back to
-        # its start height + H: it is at least (2K+3) H - 2 span bonds long.
-        if length <= (2 * K + 3) * H - 2 * span:
-            break
-        K *= 2
-    _, seq = best
     node_seq = nodes[seq % nb]
     image = seq // nb - K
     # Draw the cycle where the unwrapped crack is: lowest rows as close as whole periods allow.
@@ -219,6 +217,42 @@ def _winding_cycle(graph: CrackGraph, mask: np.ndarray) -> ChemicalPath:
         bonds=_bonds_between(graph, node_seq[:-1], node_seq[1:]),
         periodic=True,
     )
+
+
+def _cover_search(
+    graph: CrackGraph, mask: np.ndarray | None, want_path: bool
+) -> tuple[tuple[int, np.ndarray | None], tuple[np.ndarray, np.ndarray, int]]:
+    """Shortest once-winding cycle of the (selected) bonds, in a cover wide enough for it.
+
+    Returns ``(length, cover-node sequence or None)`` of :func:`_cycle_in_cover` and the
+    compact nodes, their unwrapped rows and the half-width ``K`` of the cover searched.
+    """
+    lat = graph.lattice
+    H = lat.height
+    ends = graph.ends if mask is None else graph.ends[mask]
+    delta = graph.delta if mask is None else graph.delta[mask]
+    # Compact numbering of the searched nodes.
+    nodes, local = np.unique(ends, return_inverse=True)
+    local = local.reshape(-1, 2)
+    nb = len(nodes)
+    urow = nodes // lat.width + graph.level[nodes] * H  # unwrapped row
+    span = int(urow.max() - urow.min())
+    rows_mod = nodes // lat.width
+    counts = np.bincount(rows_mod, minlength=H)
+    counts[counts == 0] = np.iinfo(np.int64).max
+    row0 = int(np.argmin(counts))
+    sources = np.flatnonzero(rows_mod == row0)
+    if len(sources) > 1:
+        sources = _straight_first(local, delta, urow, rows_mod, sources, row0, H)
+    K = max(1, math.ceil(span / H))
+    while True:
+        best = _cycle_in_cover(local, delta, nb, sources, K, H, want_path)
+        # A path leaving images -K .. K+1 climbs from its start height past
+        # min(urow) + (K+2) H, or sinks below max(urow) - (K+1) H, and must come back to
+        # its start height + H: it is at least (2K+3) H - 2 span bonds long.
+        if best[0] <= (2 * K + 3) * H - 2 * span:
+            return best, (nodes, urow, K)
+        K *= 2
 
 
 def _straight_first(
@@ -264,29 +298,46 @@ def _straight_first(
 
 
 def _cycle_in_cover(
-    local: np.ndarray, delta: np.ndarray, nb: int, sources: np.ndarray, K: int, floor: int
-) -> tuple[int, np.ndarray]:
+    local: np.ndarray,
+    delta: np.ndarray,
+    nb: int,
+    sources: np.ndarray,
+    K: int,
+    floor: int,
+    want_path: bool = True,
+) -> tuple[int, np.ndarray | None]:
     """Shortest path from ``(v, 0)`` to ``(v, 1)`` over ``v`` in ``sources``, images ``-K..K+1``.
 
     ``floor`` is a lower bound on the length (``H``: a bond gains at most one row), so the
     search over sources ends as soon as a cycle that short is found. Returns the length
-    and the cover-node sequence (cover node ``(v, k)`` is ``(k + K) * nb + v``). Raises if
-    no source reaches its image (cannot happen on a backbone with a winding block).
+    and, with ``want_path``, the cover-node sequence (cover node ``(v, k)`` is
+    ``(k + K) * nb + v``; Dijkstra's search, whose ties fix the path); without, the length
+    alone from one breadth-first search per source. Raises if no source reaches its image
+    (cannot happen on a crack with a winding cycle).
     """
     n_img = 2 * K + 2
-    rows, cols = [], []
-    for k in range(n_img):
-        k2 = k + delta
-        ok = (k2 >= 0) & (k2 < n_img)
-        rows.append(k * nb + local[ok, 0])
-        cols.append(k2[ok] * nb + local[ok, 1])
-    r = np.concatenate(rows)
-    c = np.concatenate(cols)
-    # Both directions stored, float64, canonical CSR (a cover has no repeated pair):
-    # csgraph then uses the matrix as it is instead of converting it on every call.
-    cover = edge_graph(n_img * nb, np.concatenate([r, c]), np.concatenate([c, r]))
+    cover = _cover_graph(local, delta, nb, n_img)
     best_len = np.inf
     best_seq: np.ndarray | None = None
+    if not want_path:
+        for v in sources.tolist():
+            if best_len <= floor:
+                break
+            origin, target = K * nb + v, (K + 1) * nb + v
+            _, pred = csgraph.breadth_first_order(
+                cover, origin, directed=True, return_predecessors=True
+            )
+            up = pred.tolist()
+            if up[target] < 0:
+                continue
+            hops, node = 0, target
+            while node != origin:
+                node = up[node]
+                hops += 1
+            best_len = min(best_len, hops)
+        if not np.isfinite(best_len):
+            raise RuntimeError("no winding cycle on a crack that should hold one")
+        return int(best_len), None
     chunk = max(1, 2_000_000 // (n_img * nb))
     for start in range(0, len(sources), chunk):
         if best_len <= floor:
@@ -315,6 +366,34 @@ def _cycle_in_cover(
     if best_seq is None:
         raise RuntimeError("no winding cycle on a backbone that should hold one")
     return int(best_len), best_seq
+
+
+def _cover_graph(local: np.ndarray, delta: np.ndarray, nb: int, n_img: int) -> sp.csr_matrix:
+    """The covering graph on images ``0 .. n_img-1``: bond ``u -> w`` joins ``(u, k)`` to
+    ``(w, k + delta)``, both directions stored.
+
+    Float64, canonical CSR (sorted, no repeated pair), so that csgraph uses it as it is.
+    Built from the bonds' arcs sorted once by ``(u, delta, w)``: within a cover row the
+    columns ``(k + delta) nb + w`` then already increase, and the rows of image ``k`` follow
+    those of image ``k - 1``.
+    """
+    tail = np.concatenate([local[:, 0], local[:, 1]])
+    head = np.concatenate([local[:, 1], local[:, 0]])
+    step = np.concatenate([delta, -delta])
+    order = np.lexsort((head, step, tail))
+    tail, head, step = tail[order], head[order], step[order]
+    rows, cols = [], []
+    for k in range(n_img):
+        k2 = k + step
+        ok = (k2 >= 0) & (k2 < n_img)
+        rows.append(k * nb + tail[ok])
+        cols.append(k2[ok] * nb + head[ok])
+    r = np.concatenate(rows)
+    n = n_img * nb
+    indptr = np.zeros(n + 1, dtype=np.int32)
+    np.cumsum(np.bincount(r, minlength=n), out=indptr[1:])
+    indices = np.concatenate(cols).astype(np.int32)
+    return sp.csr_matrix((np.ones(len(indices)), indices, indptr), shape=(n, n))
 
 
 def _bonds_between(graph: CrackGraph, a: np.ndarray, b: np.ndarray) -> np.ndarray:
