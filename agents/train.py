@@ -110,7 +110,7 @@ def train(
         policy_name = "CnnPolicy"
     else:
         policy_name = "MultiInputPolicy" if observation == "interface" else "MlpPolicy"
-    hyper = dict(
+    hyper: dict[str, Any] = dict(
         n_steps=n_steps,
         batch_size=batch_size,
         learning_rate=learning_rate,
