@@ -6,6 +6,7 @@ import csv
 import io
 import json
 import math
+import multiprocessing
 import os
 import signal
 import subprocess
@@ -330,6 +331,55 @@ def _alive(pid):
         return False
     stat = Path(f"/proc/{pid}/stat")
     return not (stat.exists() and stat.read_text().split()[2] == "Z")
+
+
+def test_stopping_the_pool_while_a_worker_sends_a_result_lets_the_process_exit(tmp_path):
+    # Workers that return 4 MB results are nearly always ended half-way through sending
+    # one; the pool's manager thread then waited for the rest for ever, and with it the
+    # interpreter's exit.
+    script = tmp_path / "stop.py"
+    script.write_text(
+        "import multiprocessing\n"
+        "from concurrent.futures import ProcessPoolExecutor, as_completed\n"
+        "from qbm_env.experiment.runner import _stop_pool\n"
+        "def big(i):\n"
+        "    return b'x' * 4_000_000\n"
+        "if __name__ == '__main__':\n"
+        "    ctx = multiprocessing.get_context('spawn')\n"
+        "    pool = ProcessPoolExecutor(2, mp_context=ctx)\n"
+        "    futures = [pool.submit(big, i) for i in range(200)]\n"
+        "    for n, _ in enumerate(as_completed(futures)):\n"
+        "        if n == 4:\n"
+        "            _stop_pool(pool)\n"
+        "            break\n"
+    )
+    proc = subprocess.Popen([sys.executable, str(script)], start_new_session=True)
+    try:
+        assert proc.wait(timeout=60) == 0
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+
+
+def test_an_interrupt_while_a_result_is_written_stops_the_workers(tmp_path, monkeypatch):
+    # Ctrl-C can land while the parent writes a result, outside the pool loop: the workers
+    # must still be stopped at once (else the interpreter's exit waits for the running
+    # realization, minutes with the direct solver at 96x96).
+    slow = QBMConfig(width=96, height=96, eta=0.2, solver="direct")
+    fast = QBMConfig(width=8, height=8)
+
+    def interrupted(self, line):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(ResultStore, "append", interrupted)
+    try:
+        run_experiment([slow, fast], 1, tmp_path / "exp", workers=2, progress=False)
+    except KeyboardInterrupt:
+        # Checked while the traceback (and so run_experiment's frame) is still alive.
+        alive = [p.name for p in multiprocessing.active_children() if p.is_alive()]
+    else:
+        pytest.fail("the interrupt did not reach the caller")
+    assert alive == []
 
 
 @pytest.mark.slow

@@ -27,7 +27,7 @@ import socket
 import sys
 import threading
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Generator, Iterator, Mapping, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -264,19 +264,22 @@ def run_experiment(
         tasks = [Task(c.to_dict(), s, metric_tuple, options, clock) for c, s in pending]
         bar = Progress(total=len(tasks), label=label, enabled=progress)
         try:
-            for task, result in _execute(tasks, workers, scheduler):
-                if isinstance(result, BaseException):
-                    key = point_key(QBMConfig.from_dict(task.config))
-                    report.failed.append((key, task.seed, f"{type(result).__name__}: {result}"))
-                else:
-                    store.append(result)
-                    report.ran += 1
-                    report.cpu_time += result["cpu_time"]
-                note = f"{point_label(point_params(QBMConfig.from_dict(task.config)))} "
-                note += f"seed {task.seed}"
-                if report.failed:
-                    note += f", {len(report.failed)} failed"
-                bar.update(report.ran + len(report.failed), note)
+            # closing(): an exception in here (Ctrl-C while a result is written) stops the
+            # pool's workers before it leaves, not whenever its traceback is dropped.
+            with contextlib.closing(_execute(tasks, workers, scheduler)) as results:
+                for task, result in results:
+                    if isinstance(result, BaseException):
+                        key = point_key(QBMConfig.from_dict(task.config))
+                        report.failed.append((key, task.seed, f"{type(result).__name__}: {result}"))
+                    else:
+                        store.append(result)
+                        report.ran += 1
+                        report.cpu_time += result["cpu_time"]
+                    note = f"{point_label(point_params(QBMConfig.from_dict(task.config)))} "
+                    note += f"seed {task.seed}"
+                    if report.failed:
+                        note += f", {len(report.failed)} failed"
+                    bar.update(report.ran + len(report.failed), note)
         finally:
             bar.close()
     report.wall_time = time.perf_counter() - t0
@@ -285,7 +288,7 @@ def run_experiment(
 
 def _execute(
     tasks: Sequence[Task], workers: int | None, scheduler: Any
-) -> Iterator[tuple[Task, Any]]:
+) -> Generator[tuple[Task, Any], None, None]:
     """Yield ``(task, line or exception)`` as tasks finish."""
     if scheduler is not None:
         yield from _execute_dask(tasks, scheduler)
@@ -333,14 +336,23 @@ def _stop_pool(pool: ProcessPoolExecutor) -> None:
     since nothing is written for an unfinished realization and a resumed run redoes it.
     ``ProcessPoolExecutor`` has no public way to stop its workers before Python 3.14, hence
     its ``_processes`` table.
+
+    A worker ended while it sends a result leaves half a message in the result pipe, and
+    the pool's manager thread waits for the rest for ever (the exit hook joins that thread:
+    the process would never exit). The parent holds the pipe's last write end; closing it
+    once the workers are gone turns that wait into end-of-file, which the thread handles
+    as a broken pool and ends.
     """
     processes = list(getattr(pool, "_processes", {}).values())
+    results = getattr(pool, "_result_queue", None)  # (shutdown drops the pool's reference)
     pool.shutdown(wait=False, cancel_futures=True)
     for proc in processes:
         if proc.is_alive():
             proc.terminate()
     for proc in processes:
         proc.join(timeout=5)
+    if results is not None and not any(proc.is_alive() for proc in processes):
+        results._writer.close()
 
 
 @contextlib.contextmanager

@@ -22,10 +22,8 @@ import scipy.sparse.csgraph as csgraph
 from qbm_env.lattice import SQRT3_2, Lattice
 
 
-def edge_graph(
-    n: int, rows: np.ndarray, cols: np.ndarray, data: np.ndarray | None = None
-) -> sp.csr_matrix:
-    """The ``n x n`` sparse graph with an entry ``data`` (default 1) at each ``(rows, cols)``.
+def edge_graph(n: int, rows: np.ndarray, cols: np.ndarray) -> sp.csr_matrix:
+    """The ``n x n`` sparse graph with an entry 1 at each ``(rows, cols)``.
 
     Built straight into CSR form (indices sorted within rows, int32, float64 data) for
     ``scipy.sparse.csgraph``, which then takes it as it is: on crack-sized graphs this is
@@ -37,8 +35,7 @@ def edge_graph(
     order = np.lexsort((cols, rows))
     indptr = np.zeros(n + 1, dtype=np.int32)
     np.cumsum(np.bincount(rows, minlength=n), out=indptr[1:])
-    values = np.ones(len(rows)) if data is None else np.asarray(data, dtype=np.float64)[order]
-    return sp.csr_matrix((values, cols[order].astype(np.int32), indptr), shape=(n, n))
+    return sp.csr_matrix((np.ones(len(rows)), cols[order].astype(np.int32), indptr), shape=(n, n))
 
 
 def walk_graph(n: int, rows: np.ndarray, cols: np.ndarray) -> sp.csr_matrix:
@@ -136,15 +133,12 @@ class CrackGraph:
         """Unwrapped coordinates of every lattice node, shape (n_nodes, 2)."""
         return self.lattice.node_pos + self.level[:, None] * period_shift(self.lattice)
 
-    def adjacency(self, bonds_mask: np.ndarray | None = None) -> sp.csr_matrix:
-        """Symmetric node adjacency of the (selected) broken bonds; entry = bond id + 1."""
-        e = self.ends if bonds_mask is None else self.ends[bonds_mask]
-        b = self.bonds if bonds_mask is None else self.bonds[bonds_mask]
-        n = self.lattice.n_nodes
+    def adjacency(self) -> sp.csr_matrix:
+        """Node adjacency of the broken bonds, both directions stored."""
+        e = self.ends
         rows = np.concatenate([e[:, 0], e[:, 1]])
         cols = np.concatenate([e[:, 1], e[:, 0]])
-        data = np.concatenate([b, b]) + 1
-        return edge_graph(n, rows, cols, data)
+        return edge_graph(self.lattice.n_nodes, rows, cols)
 
 
 def crack_graph(lattice: Lattice, broken: object) -> CrackGraph:
