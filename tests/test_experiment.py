@@ -333,6 +333,44 @@ def _alive(pid):
     return not (stat.exists() and stat.read_text().split()[2] == "Z")
 
 
+@pytest.mark.slow
+def test_ctrl_c_that_lands_on_another_thread_still_stops_the_run(tmp_path):
+    # The kernel may hand a process's SIGINT to any of its threads; Python then raises
+    # KeyboardInterrupt only when the main thread next runs. A parent blocked waiting for a
+    # realization of many minutes did not (seen as a CI failure of the test below): it
+    # must wake up on its own.
+    script = tmp_path / "run.py"
+    script.write_text(
+        "import signal, sys, threading, time\n"
+        "from pathlib import Path\n"
+        "from qbm_env.config import QBMConfig\n"
+        "from qbm_env.experiment.runner import run_experiment\n"
+        "from qbm_env.experiment.store import RESULTS_NAME\n"
+        "out = Path(sys.argv[1])\n"
+        "def interrupt():\n"
+        "    path = out / RESULTS_NAME\n"
+        "    while not (path.exists() and path.read_bytes().count(b'\\n') >= 1):\n"
+        "        time.sleep(0.05)\n"
+        "    time.sleep(1.0)\n"
+        "    signal.pthread_kill(threading.get_ident(), signal.SIGINT)  # not the main thread\n"
+        "if __name__ == '__main__':\n"
+        "    slow = QBMConfig(width=96, height=96, eta=0.2, solver='direct')\n"
+        "    fast = QBMConfig(width=8, height=8)\n"
+        "    threading.Thread(target=interrupt, daemon=True).start()\n"
+        "    try:\n"
+        "        run_experiment([slow, fast], 2, out, workers=2, progress=False)\n"
+        "    except KeyboardInterrupt:\n"
+        "        sys.exit(130)\n"
+    )
+    out = tmp_path / "exp"
+    proc = subprocess.Popen([sys.executable, str(script), str(out)], start_new_session=True)
+    try:
+        assert proc.wait(timeout=90) == 130
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+
+
 def test_stopping_the_pool_while_a_worker_sends_a_result_lets_the_process_exit(tmp_path):
     # Workers that return 4 MB results are nearly always ended half-way through sending
     # one; the pool's manager thread then waited for the rest for ever, and with it the

@@ -28,7 +28,7 @@ import sys
 import threading
 import time
 from collections.abc import Generator, Iterator, Mapping, Sequence
-from concurrent.futures import Future, ProcessPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -51,6 +51,8 @@ THREAD_VARIABLES = (
     "VECLIB_MAXIMUM_THREADS",
     "NUMEXPR_NUM_THREADS",
 )
+#: Longest wait of the parent for a local worker before it looks at its signals again.
+POLL_SECONDS = 0.5
 
 
 def point_params(config: QBMConfig) -> dict[str, Any]:
@@ -318,10 +320,17 @@ def _execute(
         except BaseException:
             pool.shutdown(wait=False, cancel_futures=True)
             raise
+    order = {fut: i for i, fut in enumerate(futures)}
+    pending = set(futures)
     try:
-        for fut in as_completed(futures):
-            error = fut.exception()
-            yield futures[fut], (error if error is not None else fut.result())
+        while pending:
+            # Wake at least twice a second: Python runs signal handlers in the main thread
+            # only, and a Ctrl-C that the kernel hands to one of the pool's threads would
+            # not interrupt a wait for a realization that takes minutes.
+            done, pending = wait(pending, timeout=POLL_SECONDS, return_when=FIRST_COMPLETED)
+            for fut in sorted(done, key=order.__getitem__):
+                error = fut.exception()
+                yield futures[fut], (error if error is not None else fut.result())
     except BaseException:  # interrupted, or the consumer stopped: do not wait for the rest
         _stop_pool(pool)
         raise
