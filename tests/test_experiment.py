@@ -319,6 +319,12 @@ def test_killed_run_resumes_with_nothing_lost_or_duplicated(tmp_path):
         assert ln["broken"] == Simulation(config, seed=ln["seed"]).run().order
 
 
+# A shell runs a background job with SIGINT ignored, and a Python started that way keeps
+# ignoring it: the scripts that test Ctrl-C take it as a terminal's foreground job would,
+# whatever the test run inherited.
+SIGINT_AS_IN_A_TERMINAL = "    signal.signal(signal.SIGINT, signal.default_int_handler)\n"
+
+
 def _children(pid):
     path = Path(f"/proc/{pid}/task/{pid}/children")
     return [int(c) for c in path.read_text().split()] if path.exists() else []
@@ -335,10 +341,10 @@ def _alive(pid):
 
 @pytest.mark.slow
 def test_ctrl_c_that_lands_on_another_thread_still_stops_the_run(tmp_path):
-    # The kernel may hand a process's SIGINT to any of its threads; Python then raises
-    # KeyboardInterrupt only when the main thread next runs. A parent blocked waiting for a
-    # realization of many minutes did not (seen as a CI failure of the test below): it
-    # must wake up on its own.
+    # The kernel may hand a process's SIGINT to another of its threads (rarely: when the
+    # main thread has another signal pending); Python then raises KeyboardInterrupt only
+    # when the main thread next runs. A parent blocked waiting for a realization of many
+    # minutes did not: it must wake up on its own.
     script = tmp_path / "run.py"
     script.write_text(
         "import signal, sys, threading, time\n"
@@ -354,6 +360,7 @@ def test_ctrl_c_that_lands_on_another_thread_still_stops_the_run(tmp_path):
         "    time.sleep(1.0)\n"
         "    signal.pthread_kill(threading.get_ident(), signal.SIGINT)  # not the main thread\n"
         "if __name__ == '__main__':\n"
+        f"{SIGINT_AS_IN_A_TERMINAL}"
         "    slow = QBMConfig(width=96, height=96, eta=0.2, solver='direct')\n"
         "    fast = QBMConfig(width=8, height=8)\n"
         "    threading.Thread(target=interrupt, daemon=True).start()\n"
@@ -427,12 +434,13 @@ def test_ctrl_c_stops_the_workers_without_finishing_their_realizations(tmp_path)
     # at once, writing nothing more.
     out = tmp_path / "exp"
     code = (
-        "import sys\n"
+        "import signal, sys\n"
         "from qbm_env.experiment.runner import run_experiment\n"
         "from qbm_env.config import QBMConfig\n"
         "slow = QBMConfig(width=96, height=96, eta=0.2, solver='direct')\n"
         "fast = QBMConfig(width=8, height=8)\n"
         "if __name__ == '__main__':\n"
+        f"{SIGINT_AS_IN_A_TERMINAL}"
         "    try:\n"
         f"        run_experiment([slow, fast], 2, {str(out)!r}, workers=2, progress=False)\n"
         "    except KeyboardInterrupt:\n"
