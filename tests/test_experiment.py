@@ -417,11 +417,12 @@ def test_an_interrupt_while_a_result_is_written_stops_the_workers(tmp_path, monk
         raise KeyboardInterrupt
 
     monkeypatch.setattr(ResultStore, "append", interrupted)
+    before = set(multiprocessing.active_children())
     try:
         run_experiment([slow, fast], 1, tmp_path / "exp", workers=2, progress=False)
     except KeyboardInterrupt:
         # Checked while the traceback (and so run_experiment's frame) is still alive.
-        alive = [p.name for p in multiprocessing.active_children() if p.is_alive()]
+        alive = [p.name for p in set(multiprocessing.active_children()) - before if p.is_alive()]
     else:
         pytest.fail("the interrupt did not reach the caller")
     assert alive == []
