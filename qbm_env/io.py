@@ -51,12 +51,27 @@ def crack_record(sim: Simulation, geometry: bool = True) -> dict[str, Any]:
     return rec
 
 
+def _process_umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+#: Read once, at import: setting and restoring it per call would race with other threads.
+_UMASK = _process_umask()
+
+
 def save_json(obj: Any, path: str | os.PathLike[str]) -> Path:
-    """Write JSON atomically (a temporary file renamed into place)."""
+    """Write JSON atomically (a temporary file renamed into place).
+
+    The file gets the permissions of one made by ``open`` (``0o666`` less the umask), not
+    the owner-only ones of the temporary file.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
     try:
+        os.fchmod(fd, 0o666 & ~_UMASK)
         with os.fdopen(fd, "w") as fh:
             json.dump(obj, fh, allow_nan=False)
         os.replace(tmp, path)

@@ -41,6 +41,8 @@ def test_run_writes_json_and_png(tmp_path):
     assert QBMConfig.from_dict(rec["config"]) == sim.config
     png = (out / "crack.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000
+    # the record is as readable as the picture (not owner-only like its temporary file)
+    assert (out / "crack.json").stat().st_mode & 0o777 == (out / "crack.png").stat().st_mode & 0o777
 
 
 def test_eta_zero_record_has_null_energies(tmp_path):
