@@ -11,9 +11,10 @@
   table as ``agents.compare`` (``compare.md``, ``compare.csv``, ``episodes.csv``,
   ``cracks.png``).
 
-Plain PPO has no action masks; it is meant for ``--observation candidates``, where an
-invalid action (an empty candidate slot) falls back to the extremal bond with the
-``invalid`` penalty.
+MaskablePPO on the ``interface`` observation uses :class:`agents.networks.SlotPolicy` (one
+network scores every slot; ``--policy mlp`` for SB3's ``MultiInputPolicy``). Plain PPO has
+no action masks; it is meant for ``--observation candidates``, where an invalid action (an
+empty candidate slot) falls back to the extremal bond with the ``invalid`` penalty.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from agents.compare import compare, markdown_table, parse_seeds, save_figure, sa
 from qbm_env.config import QBMConfig
 
 ALGOS = ("maskable_ppo", "ppo")
+POLICIES = ("slots", "mlp")
 BASELINES = ("extremal", "random", "largest_field", "smallest_threshold", "thermal:0.5")
 
 
@@ -59,6 +61,7 @@ def train(
     gamma: float = 0.99,
     ent_coef: float = 0.0,
     net_arch: Sequence[int] = (64, 64),
+    policy: str | None = None,
     reward: str = "regret",
     capacity: int | None = None,
     k: int = 8,
@@ -69,6 +72,9 @@ def train(
     """Train a policy and save it; returns the path of ``model.zip``.
 
     ``observation`` defaults to ``"interface"`` for MaskablePPO and ``"candidates"`` for PPO.
+    ``policy`` (MaskablePPO on ``interface`` only): ``"slots"`` (the default,
+    :class:`agents.networks.SlotPolicy`: one network scores every slot) or ``"mlp"`` (SB3's
+    ``MultiInputPolicy`` on the flattened observation, with ``net_arch``).
     The ``n_envs`` training envs start from realizations ``seed, seed + 1, ...`` and then
     draw the next realizations from their own generators. ``torch_threads`` sets torch's
     intra-op threads: the networks are small, and on a 2-core machine a second thread that
@@ -78,13 +84,22 @@ def train(
         raise ValueError(f"algo={algo!r}: must be one of {list(ALGOS)}")
     if vec not in ("dummy", "subproc"):
         raise ValueError(f"vec={vec!r}: must be 'dummy' or 'subproc'")
+    observation = observation or ("interface" if algo == "maskable_ppo" else "candidates")
+    if policy is None:
+        policy = "slots" if (algo, observation) == ("maskable_ppo", "interface") else "mlp"
+    if policy not in POLICIES or (
+        policy == "slots" and (algo, observation) != ("maskable_ppo", "interface")
+    ):
+        raise ValueError(
+            f"policy={policy!r}: must be one of {list(POLICIES)}; 'slots' is for "
+            "MaskablePPO on the interface observation"
+        )
     import torch
     from stable_baselines3.common.callbacks import CheckpointCallback
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     torch.set_num_threads(torch_threads)
-    observation = observation or ("interface" if algo == "maskable_ppo" else "candidates")
     if observation == "image" and min(config.width, config.height) < 12:
         # SB3 takes the smallest of the three image dimensions for the channels.
         raise ValueError(
@@ -103,13 +118,18 @@ def train(
     venv.seed(seed)
 
     policy_kwargs: dict[str, Any] = {"net_arch": list(net_arch)}
-    if observation == "image":
+    policy_class: Any
+    if policy == "slots":
+        from agents.networks import SlotPolicy
+
+        policy_class, policy_kwargs = SlotPolicy, {}
+    elif observation == "image":
         from agents.networks import LatticeCNN
 
         policy_kwargs["features_extractor_class"] = LatticeCNN
-        policy_name = "CnnPolicy"
+        policy_class = "CnnPolicy"
     else:
-        policy_name = "MultiInputPolicy" if observation == "interface" else "MlpPolicy"
+        policy_class = "MultiInputPolicy" if observation == "interface" else "MlpPolicy"
     hyper: dict[str, Any] = dict(
         n_steps=n_steps,
         batch_size=batch_size,
@@ -124,11 +144,11 @@ def train(
     if algo == "maskable_ppo":
         from sb3_contrib import MaskablePPO
 
-        model: Any = MaskablePPO(policy_name, venv, **hyper)
+        model: Any = MaskablePPO(policy_class, venv, **hyper)
     else:
         from stable_baselines3 import PPO
 
-        model = PPO(policy_name, venv, **hyper)
+        model = PPO(policy_class, venv, **hyper)
     model.set_logger(configure(str(run), ["csv"] + (["stdout"] if verbose else [])))
     save_freq = max(1, timesteps // (max(1, checkpoints) * n_envs))
     callback = CheckpointCallback(save_freq, str(run / "checkpoints"), name_prefix="model")
@@ -141,14 +161,15 @@ def train(
     model.save(path)
     meta = {
         "algo": algo,
-        "label": f"{algo}:{observation}",
+        "label": f"{algo}:{observation}" + (f":{policy}" if observation == "interface" else ""),
+        "policy": policy,
         "env_options": env_options,
         "config": config.to_dict(),
         "seed": seed,
         "timesteps": timesteps,
         "n_envs": n_envs,
         "hyperparameters": {k: v for k, v in hyper.items() if k != "policy_kwargs"},
-        "net_arch": list(net_arch),
+        "net_arch": None if policy == "slots" else list(net_arch),
     }
     (run / "env_options.json").write_text(json.dumps(meta, indent=2))
     return path
@@ -196,6 +217,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--batch-size", type=int, default=64, help="PPO minibatch [64]")
     parser.add_argument("--learning-rate", type=float, default=3e-4)
     parser.add_argument("--ent-coef", type=float, default=0.0)
+    parser.add_argument(
+        "--policy", default=None, help="slots | mlp (MaskablePPO on interface) [slots]"
+    )
     parser.add_argument("--reward", default="regret", help="reward preset [regret]")
     parser.add_argument("--capacity", type=int, default=None, help="interface slots")
     parser.add_argument("--k", type=int, default=8, help="candidates of the compact kind [8]")
@@ -222,6 +246,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             batch_size=args.batch_size,
             learning_rate=args.learning_rate,
             ent_coef=args.ent_coef,
+            policy=args.policy,
             reward=args.reward,
             capacity=args.capacity,
             k=args.k,

@@ -142,11 +142,12 @@ def test_train_maskable_ppo_then_evaluate(tmp_path):
     assert list((run / "monitor").glob("*.monitor.csv"))
     meta = json.loads((run / "env_options.json").read_text())
     assert meta["algo"] == "maskable_ppo" and meta["env_options"]["observation"] == "interface"
+    assert meta["policy"] == "slots"
     rows = evaluate(path, SMALL, [1000], baselines=("extremal",), figure=False)
     names = [r["policy"] for r in rows]
-    assert names == ["extremal", "maskable_ppo:interface"]
+    assert names == ["extremal", "maskable_ppo:interface:slots"]
     assert rows[1]["n_broken"] >= 1 and rows[1]["return"] <= 0.0
-    assert "maskable_ppo:interface" in (run / "eval" / "compare.md").read_text()
+    assert "maskable_ppo:interface:slots" in (run / "eval" / "compare.md").read_text()
     # the saved policy only ever takes valid actions
     policy = make_policy(f"sb3:{path}")
     episode(policy, 1001, **policy.env_options)
@@ -176,9 +177,44 @@ def test_train_maskable_ppo_on_the_image_kind(tmp_path):
     episode(policy, 0, config, **policy.env_options)
 
 
+@pytest.mark.slow
+def test_train_maskable_ppo_with_the_flat_mlp_policy(tmp_path):
+    path = train(SMALL, tmp_path, policy="mlp", timesteps=64, n_steps=32, batch_size=16)
+    policy = make_policy(f"sb3:{path}")
+    assert policy.name == "maskable_ppo:interface:mlp"
+    episode(policy, 0, **policy.env_options)
+
+
+def test_slot_policy_scores_a_bond_by_its_features_not_its_slot():
+    """Permuting the slots of an observation permutes the action logits the same way."""
+    import torch
+    from sb3_contrib import MaskablePPO
+
+    from agents.networks import SlotPolicy
+    from qbm_env.envs.qbm import QBMEnv
+
+    env = QBMEnv.from_config(SMALL)
+    model = MaskablePPO(SlotPolicy, env, n_steps=32, batch_size=16, seed=0, device="cpu")
+    obs, _ = env.reset(seed=2)
+    for _ in range(5):
+        obs, *_ = env.step(env.extremal_action())
+    perm = np.random.default_rng(0).permutation(env.observation_kind.n_actions)
+
+    def logits(o):
+        tensor, _ = model.policy.obs_to_tensor(o)
+        with torch.no_grad():
+            return model.policy.get_distribution(tensor).distribution.logits[0].numpy()
+
+    shuffled = {k: v[perm] for k, v in obs.items()}
+    np.testing.assert_allclose(logits(shuffled), logits(obs)[perm], rtol=1e-5, atol=1e-6)
+    assert np.ptp(logits(obs)[obs["mask"].astype(bool)]) > 0  # it does tell bonds apart
+
+
 def test_train_rejects_unknown_algorithms_and_small_images(tmp_path):
     with pytest.raises(ValueError, match="maskable_ppo"):
         train(SMALL, tmp_path, algo="dqn")
+    with pytest.raises(ValueError, match="slots"):
+        train(SMALL, tmp_path, algo="ppo", policy="slots")
     with pytest.raises(ValueError, match="12"):
         train(QBMConfig(width=8, height=8), tmp_path, observation="image")
 
