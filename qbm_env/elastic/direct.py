@@ -32,6 +32,14 @@ def attached_nodes(lattice: Lattice, intact: np.ndarray) -> np.ndarray:
     return np.isin(label, np.unique(label[lattice.grip != 0]))
 
 
+def cracked_system(
+    lattice: Lattice, blocks: np.ndarray, intact: np.ndarray
+) -> tuple[sp.csr_matrix, np.ndarray]:
+    """Stiffness of the ``intact`` bonds and its free dofs (non-grip nodes joined to a grip)."""
+    free_node = attached_nodes(lattice, intact) & (lattice.grip == 0)
+    return stiffness_matrix(lattice, blocks, intact), np.flatnonzero(np.repeat(free_node, 2))
+
+
 class DirectSolver(ElasticSolver):
     """Sparse direct solve of the whole system after every break (the reference)."""
 
@@ -62,10 +70,7 @@ class DirectSolver(ElasticSolver):
         return 0.5 * float(self.bond_energy(np.flatnonzero(self.intact)).sum())
 
     def _solve(self) -> np.ndarray:
-        lat = self.lattice
-        free_node = attached_nodes(lat, self.intact) & (lat.grip == 0)
-        free = np.flatnonzero(np.repeat(free_node, 2))
-        K = stiffness_matrix(lat, self.blocks, self.intact)
+        K, free = cracked_system(self.lattice, self.blocks, self.intact)
         u = self.u_grip.copy().ravel()
         f = -(K @ u)[free]
         u[free] = 0.0

@@ -201,8 +201,8 @@ def _free_stiffness(
 def _cracked_stiffness(
     lattice: Lattice, alpha: float, beta: float, intact: np.ndarray
 ) -> tuple[sp.csr_matrix, np.ndarray]:
-    """Stiffness of the ``intact`` bonds and its free dofs (non-grip nodes joined to a grip)."""
-    from qbm_env.elastic.direct import attached_nodes
+    """:func:`~qbm_env.elastic.direct.cracked_system`, for a reference that is factorised."""
+    from qbm_env.elastic.direct import cracked_system
     from qbm_env.elastic.stiffness import bond_blocks
 
     if not beta > 0:
@@ -210,9 +210,7 @@ def _cracked_stiffness(
             f"a cracked reference lattice needs beta > 0 (got beta={beta}): with beta = 0 "
             "its stiffness has floppy mechanisms and no factorisation"
         )
-    K = stiffness_matrix(lattice, bond_blocks(lattice, alpha, beta), intact)
-    free_node = attached_nodes(lattice, intact) & (lattice.grip == 0)
-    return K, np.flatnonzero(np.repeat(free_node, 2))
+    return cracked_system(lattice, bond_blocks(lattice, alpha, beta), intact)
 
 
 def _grip_force(K: sp.csr_matrix, free: np.ndarray, u_grip: np.ndarray) -> np.ndarray:

@@ -33,9 +33,7 @@ def edge_graph(n: int, rows: np.ndarray, cols: np.ndarray) -> sp.csr_matrix:
     rows = np.asarray(rows, dtype=np.int64)
     cols = np.asarray(cols, dtype=np.int64)
     order = np.lexsort((cols, rows))
-    indptr = np.zeros(n + 1, dtype=np.int32)
-    np.cumsum(np.bincount(rows, minlength=n), out=indptr[1:])
-    return sp.csr_matrix((np.ones(len(rows)), cols[order].astype(np.int32), indptr), shape=(n, n))
+    return row_sorted_graph(n, rows[order], cols[order])
 
 
 def walk_graph(n: int, rows: np.ndarray, cols: np.ndarray) -> sp.csr_matrix:
@@ -54,9 +52,14 @@ def walk_graph(n: int, rows: np.ndarray, cols: np.ndarray) -> sp.csr_matrix:
     head = np.concatenate([cols, rows])
     inward = np.repeat(np.array([False, True]), len(rows))
     order = np.lexsort((head, inward, tail))
+    return row_sorted_graph(n, tail[order], head[order])
+
+
+def row_sorted_graph(n: int, rows: np.ndarray, cols: np.ndarray) -> sp.csr_matrix:
+    """The CSR graph (entries 1) of entries already in row order, columns in storage order."""
     indptr = np.zeros(n + 1, dtype=np.int32)
-    np.cumsum(np.bincount(tail, minlength=n), out=indptr[1:])
-    return sp.csr_matrix((np.ones(len(tail)), head[order].astype(np.int32), indptr), shape=(n, n))
+    np.cumsum(np.bincount(rows, minlength=n), out=indptr[1:])
+    return sp.csr_matrix((np.ones(len(rows)), cols.astype(np.int32), indptr), shape=(n, n))
 
 
 def bond_ids(lattice: Lattice, broken: object) -> np.ndarray:

@@ -31,7 +31,13 @@ import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
 
 from qbm_env.lattice import Lattice
-from qbm_env.measure.crack import CrackGraph, crack_graph, edge_blocks, period_shift
+from qbm_env.measure.crack import (
+    CrackGraph,
+    crack_graph,
+    edge_blocks,
+    period_shift,
+    row_sorted_graph,
+)
 
 
 @dataclass(frozen=True)
@@ -388,12 +394,7 @@ def _cover_graph(local: np.ndarray, delta: np.ndarray, nb: int, n_img: int) -> s
         ok = (k2 >= 0) & (k2 < n_img)
         rows.append(k * nb + tail[ok])
         cols.append(k2[ok] * nb + head[ok])
-    r = np.concatenate(rows)
-    n = n_img * nb
-    indptr = np.zeros(n + 1, dtype=np.int32)
-    np.cumsum(np.bincount(r, minlength=n), out=indptr[1:])
-    indices = np.concatenate(cols).astype(np.int32)
-    return sp.csr_matrix((np.ones(len(indices)), indices, indptr), shape=(n, n))
+    return row_sorted_graph(n_img * nb, np.concatenate(rows), np.concatenate(cols))
 
 
 def _bonds_between(graph: CrackGraph, a: np.ndarray, b: np.ndarray) -> np.ndarray:
