@@ -133,12 +133,13 @@ class SlotPolicy(MaskableMultiInputActorCriticPolicy):
         self.mlp_extractor = heads  # type: ignore[assignment]  # same interface
 
     def _build(self, lr_schedule: Schedule) -> None:
+        # The slot scores are the logits already: SB3's _build must not add its
+        # Linear(latent_dim_pi, n_actions) on top, an n_slots^2 layer (150 million weights,
+        # 2.5 GB and 50 s of initialisation at 64x64 when it was built and then dropped).
+        self.action_dist.proba_distribution_net = _slot_logits  # type: ignore[method-assign]
         super()._build(lr_schedule)
-        # The slot scores are the logits already; the optimizer must not hold the
-        # replaced layer.
-        self.action_net = nn.Identity()
-        self.optimizer = self.optimizer_class(
-            self.parameters(),
-            lr=lr_schedule(1),  # type: ignore[call-arg]
-            **self.optimizer_kwargs,
-        )
+
+
+def _slot_logits(latent_dim: int) -> nn.Module:
+    """The action head of :class:`SlotPolicy`: the slot scores as they are."""
+    return nn.Identity()
