@@ -41,13 +41,19 @@ _MODEL_OPTIONS = (
     ("solver", str, "auto | direct | woodbury | cg"),
     ("max_steps", int, "optional limit on breaks after the seed"),
 )
+# The thermal rule is a dynamics of its own: offered by `qbm run`, not by the commands that
+# drive the env (there the agent chooses the bond).
+_TEMPERATURE = ("temperature", float, "thermal rule T (0 = the extremal rule; docs/model.md)")
 
 
-def add_model_options(parser: argparse.ArgumentParser) -> None:
-    """Options ``--width ... --max-steps`` for every field of :class:`QBMConfig`."""
+def add_model_options(parser: argparse.ArgumentParser, temperature: bool = False) -> None:
+    """Options ``--width ... --max-steps`` for the fields of :class:`QBMConfig`.
+
+    ``temperature=True`` adds ``--temperature`` (the thermal rule) too.
+    """
     defaults = QBMConfig()
     group = parser.add_argument_group("model parameters (docs/model.md)")
-    for name, kind, text in _MODEL_OPTIONS:
+    for name, kind, text in (*_MODEL_OPTIONS, *((_TEMPERATURE,) if temperature else ())):
         default = getattr(defaults, name)
         group.add_argument(
             "--" + name.replace("_", "-"),
@@ -60,7 +66,7 @@ def add_model_options(parser: argparse.ArgumentParser) -> None:
 
 def config_from_args(args: argparse.Namespace) -> QBMConfig:
     """The config that the model options on the command line describe."""
-    given = {name: getattr(args, name) for name, _, _ in _MODEL_OPTIONS}
+    given = {name: getattr(args, name, None) for name, _, _ in (*_MODEL_OPTIONS, _TEMPERATURE)}
     return QBMConfig(**{k: v for k, v in given.items() if v is not None})
 
 
@@ -105,7 +111,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="grow one crack to breakdown; write crack.json and crack.png")
-    add_model_options(run)
+    add_model_options(run, temperature=True)
     run.add_argument("--seed", type=int, default=0, help="realization seed [default: 0]")
     run.add_argument("--out", default="out", help="output folder [default: out]")
     run.add_argument("--no-picture", action="store_true", help="skip crack.png")

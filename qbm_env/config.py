@@ -4,7 +4,8 @@ The names are docs/model.md's: ``width`` (W, columns between the grips), ``heigh
 ``alpha`` and ``beta`` (central and non-central spring constants), ``strain`` (grip
 displacement, lattice units), ``a`` and ``x_sup`` (threshold distribution
 ``p0(x) = a x^(a-1) / x_sup^a`` on ``[0, x_sup]``), ``eta`` (the field exponent of the
-extremal rule), ``boundary``, ``grips`` and ``interface``.
+extremal rule), ``temperature`` (the thermal rule of docs/model.md#the-stochastic-relative;
+0 is the extremal rule), ``boundary``, ``grips`` and ``interface``.
 """
 
 from __future__ import annotations
@@ -56,6 +57,10 @@ class QBMConfig:
     eta : float
         Field exponent of ``y = x / V^(eta/2)``: 0 (invasion percolation) or in
         ``[1e-100, 1e100]``.
+    temperature : float
+        ``T`` of the thermal rule: 0 (the default) is the extremal rule; ``T`` in
+        ``[1e-100, 1e100]`` breaks interface bond ``b`` with probability proportional to
+        ``exp(-log y_b / T)`` (``T`` on the scale of ``log y``, docs/model.md).
     boundary : {"periodic", "free"}
         Vertical boundary condition.
     grips : {"rigid", "affine"}
@@ -100,6 +105,7 @@ class QBMConfig:
     a: float = 1.0
     x_sup: float = 0.5
     eta: float = 1.0
+    temperature: float = 0.0
     boundary: str = "periodic"
     grips: str = "rigid"
     interface: str = "node"
@@ -117,6 +123,14 @@ class QBMConfig:
         _check_range("a", self.a, SCALE_RANGE)
         _check_range("x_sup", self.x_sup, X_SUP_RANGE)
         _check_range("eta", self.eta, SCALE_RANGE, zero=True)
+        lo, hi = SCALE_RANGE
+        _check_float(
+            "temperature",
+            self.temperature,
+            f"0 or in [{lo:g}, {hi:g}] (0: the extremal rule; T > 0: the thermal rule, T on "
+            "the scale of log y)",
+            lambda v: v == 0 or lo <= v <= hi,
+        )
         _check_exact_range(self.alpha, self.beta, self.strain)
         _check_float("cg_tol", self.cg_tol, "in (0, 1)", lambda v: 0 < v < 1)
         _check_choice("boundary", self.boundary, BOUNDARIES)
@@ -176,12 +190,20 @@ class QBMConfig:
         return cls(**dict(values))
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain-JSON form of the config."""
-        return dataclasses.asdict(self)
+        """Plain-JSON form of the config.
+
+        ``temperature`` is left out when it is 0 (the extremal rule), so that the records,
+        experiment point keys and env arguments of the quenched model are the same as before
+        the thermal rule existed; :meth:`from_dict` restores the default.
+        """
+        values = dataclasses.asdict(self)
+        if self.temperature == 0:
+            del values["temperature"]
+        return values
 
     def replace(self, **changes: Any) -> QBMConfig:
         """A copy with some fields changed (validated, unknown keys rejected)."""
-        values = self.to_dict()
+        values = dataclasses.asdict(self)
         unknown = sorted(set(changes) - set(values))
         if unknown:
             raise QBMConfigError(

@@ -17,6 +17,16 @@ possible key of every other bond. Where that fails, double precision has not dec
 the choice goes to the referee (:mod:`qbm_env.elastic.referee`: the current cracked
 lattice solved again with extended-precision refinement), which does not depend on the
 solver, so every exact solver makes the same choice. ``n_referred`` counts those states.
+
+The thermal rule (``config.temperature = T > 0``, docs/model.md#the-stochastic-relative)
+breaks instead a random interface bond, ``b`` with probability proportional to
+``exp(-log y_b / T)``, from the same energies and zero floor. In the model's units
+``log y_b - log y_min = (key_b - key_min) / a``, so the weights are
+``exp(-(key_b - key_min) / (a T))`` (:func:`thermal_probabilities`): relative to the
+smallest ``log y``, so that nothing overflows, and unchanged by the rescalings above. The
+draws come from their own generator, derived from the realization's seed
+(:func:`thermal_generator`) and independent of the disorder's; ``T = 0`` draws nothing and
+is the extremal rule exactly.
 """
 
 from __future__ import annotations
@@ -35,6 +45,8 @@ from qbm_env.elastic.referee import EXTENDED, refined_energy
 from qbm_env.lattice import Lattice, build_lattice
 
 STOP_REASONS = ("disconnected", "unloaded", "max_steps")
+THERMAL_SPAWN_KEY = (0,)
+"""``spawn_key`` of the thermal rule's seed sequence: the first child of the realization's seed."""
 
 
 class InvalidBondError(ValueError):
@@ -74,6 +86,10 @@ class Simulation:
     track_interface_history : bool
         Keep, per bond, whether it was on the interface at some step where a bond was
         chosen (needed by the acceptance profile).
+    thermal_rng : numpy.random.Generator, optional
+        The generator of the thermal rule's draws (``config.temperature > 0``); default
+        :func:`thermal_generator` of ``seed``, or a child spawned from ``rng``. Needed with
+        an explicit ``z`` and ``T > 0``.
     """
 
     def __init__(
@@ -84,6 +100,7 @@ class Simulation:
         rng: np.random.Generator | None = None,
         solver: ElasticSolver | None = None,
         track_interface_history: bool = True,
+        thermal_rng: np.random.Generator | None = None,
     ) -> None:
         if not isinstance(config, QBMConfig):
             raise QBMConfigError(f"config={config!r}: expected a QBMConfig")
@@ -103,6 +120,20 @@ class Simulation:
         self.log_x = log_threshold(self.z, config.a, config.x_sup)
         self._log_z = np.log(self.z)  # the scale-free threshold term of the key
         self._field = 0.5 * config.a * config.eta  # key = log z - field * log v
+        self.thermal_rng: np.random.Generator | None = None
+        if config.temperature > 0:
+            if thermal_rng is not None:
+                self.thermal_rng = thermal_rng
+            elif seed is not None:
+                self.thermal_rng = thermal_generator(seed)
+            elif rng is not None:
+                self.thermal_rng = rng.spawn(1)[0]
+            else:
+                raise QBMConfigError(
+                    f"temperature={config.temperature:g}: the thermal rule draws its choices "
+                    "from a generator; with an explicit z give thermal_rng too"
+                )
+        self._key_cache: np.ndarray | None = None  # keys of the interface (thermal rule only)
         self.n_referred = 0  # states whose choice double precision could not certify
         # eta = 0 is invasion percolation: the field plays no part, so no solver at all.
         self.solver: ElasticSolver | None
@@ -227,7 +258,7 @@ class Simulation:
             raise InvalidBondError(f"bond {bond} is not on the growth interface")
         logy = self.log_y()
         if bond is None:
-            bond = self.extremal_bond()
+            bond = self.extremal_bond() if self.thermal_rng is None else self._thermal_bond()
         self.history.logy_min.append(float(logy.min()))
         self.history.energy.append(self.elastic_energy())
         self.history.interface_size.append(int(len(logy)))
@@ -251,7 +282,30 @@ class Simulation:
                 progress(self)
         return self
 
+    def thermal_probabilities(self) -> np.ndarray:
+        """Probabilities of the thermal rule over :attr:`interface` (``temperature > 0``).
+
+        ``exp(-log y_b / T)`` normalised, computed relative to the smallest ``log y``; 0 for
+        a stress-free bond.
+        """
+        if self.thermal_rng is None:
+            raise RuntimeError("temperature = 0: the extremal rule has no probabilities")
+        if self._logy_cache is None:
+            self._choose()
+        assert self._key_cache is not None
+        return thermal_probabilities(self._key_cache, self.config.a * self.config.temperature)
+
     # ----------------------------------------------------------------- internals
+    def _thermal_bond(self) -> int:
+        """A bond drawn by the thermal rule: one uniform variate of ``thermal_rng`` per step."""
+        assert self.thermal_rng is not None
+        p = self.thermal_probabilities()
+        cdf = np.cumsum(p)
+        k = int(np.searchsorted(cdf, self.thermal_rng.random() * cdf[-1], side="right"))
+        # round-off can put the variate at the very top: the last bond that can break
+        k = min(k, int(np.flatnonzero(p)[-1]))
+        return int(self.interface[k])
+
     def _choose(self) -> None:
         """Fill ``_logy_cache`` and ``_extremal`` for the current state."""
         bonds = self.interface
@@ -261,6 +315,8 @@ class Simulation:
             # eta = 0, invasion percolation: the order of z alone
             self._extremal = int(bonds[int(np.argmin(log_z))]) if len(bonds) else -1
             self._logy_cache = logy
+            if self.thermal_rng is not None:
+                self._key_cache = log_z.copy()
             return
         c = self.config
         v = self.solver.unit_energy(bonds)
@@ -287,6 +343,10 @@ class Simulation:
         V = v * self.solver.energy_unit
         logy[loaded] -= 0.5 * c.eta * np.log(V[loaded])
         logy[~loaded] = np.inf
+        if self.thermal_rng is not None:
+            key = np.full(len(bonds), np.inf)
+            key[loaded] = log_z[loaded] - self._field * np.log(v[loaded])
+            self._key_cache = key
         self._extremal = int(bonds[best]) if best >= 0 else -1
         self._logy_cache = logy
 
@@ -304,6 +364,7 @@ class Simulation:
             self.solver.on_break(bond)
         self._interface_cache = None
         self._logy_cache = None
+        self._key_cache = None
         self._energy_cache = None
 
     def _check_stop(self) -> None:
@@ -364,6 +425,42 @@ class _DualCut:
             self.offset[rb] = oa + d - ob
         if self.free and self._find(self.bottom)[0] == self._find(self.top)[0]:
             self.separated = True
+
+
+def thermal_generator(seed: int) -> np.random.Generator:
+    """The thermal rule's generator for a realization seed: the seed's first spawned child.
+
+    ``default_rng(SeedSequence(seed, spawn_key=(0,)))``, the same stream as
+    ``default_rng(seed).spawn(1)[0]``; independent of the disorder, which is drawn from
+    ``default_rng(seed)`` itself (docs/model.md#quenched-disorder).
+    """
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=THERMAL_SPAWN_KEY))
+
+
+def thermal_probabilities(log_y: np.ndarray, temperature: float) -> np.ndarray:
+    """``p_b`` proportional to ``exp(-log y_b / T)``, computed relative to the smallest ``log y``.
+
+    Parameters
+    ----------
+    log_y : numpy.ndarray
+        ``log y`` of the candidate bonds (any additive constant: it cancels); ``+inf`` for a
+        bond that cannot break (probability 0). At least one must be finite.
+    temperature : float
+        ``T > 0``, on the scale of ``log y``.
+
+    Returns
+    -------
+    numpy.ndarray
+        The probabilities (summing to 1); the bond of smallest ``log y`` has the largest.
+    """
+    log_y = np.asarray(log_y, dtype=np.float64)
+    finite = np.isfinite(log_y)
+    if not finite.any():
+        raise ValueError("thermal_probabilities: no bond with a finite log y")
+    # (log y - min) / T overflows to inf for a tiny T: that bond's weight is then exactly 0
+    with np.errstate(over="ignore"):
+        weight = np.exp(-((log_y - log_y[finite].min()) / temperature))
+    return weight / weight.sum()
 
 
 _EPS = float(np.finfo(np.float64).eps)

@@ -27,6 +27,7 @@ if TYPE_CHECKING:
 # (option, config field, type, help) of the grid axes; each takes one or more values.
 _AXES = (
     ("--eta", "eta", float, "field exponent(s)"),
+    ("--temperature", "temperature", float, "thermal-rule temperature(s) T (0: extremal rule)"),
     ("--a", "a", float, "threshold distribution shape(s)"),
     ("--beta", "beta", float, "non-central spring constant(s)"),
     ("--alpha", "alpha", float, "central spring constant(s)"),

@@ -134,6 +134,9 @@ PAPER_CELLS = (
 ROUGHNESS_ETAS = (0.2, 1.0, 3.0)
 """The paper's roughness points (L = 128, ``a = 1``, ``beta = 0.5``)."""
 
+THERMAL_SIZE = 64
+"""Lattice side of the thermal-rule study (``beta = 0.5``, ``eta = a = 1``)."""
+
 MEASURES_NAME = "paper_measurements.jsonl"
 MEASURES_VERSION = 2
 REPORT_NAME = "paper.md"
@@ -312,6 +315,7 @@ def _match(
     a: float,
     beta: float,
     grips: str = "rigid",
+    temperature: float = 0.0,
 ) -> bool:
     defaults = {
         "alpha": 1.0,
@@ -328,6 +332,7 @@ def _match(
         and math.isclose(params["eta"], eta)
         and math.isclose(params["a"], a)
         and math.isclose(params["beta"], beta)
+        and math.isclose(float(params.get("temperature", 0.0)), temperature)
         and all(params.get(k) == v for k, v in defaults.items())
     )
 
@@ -347,9 +352,14 @@ class _Ensembles:
         a: float = 1.0,
         beta: float = 0.5,
         grips: str = "rigid",
+        temperature: float = 0.0,
     ) -> list[Mapping[str, Any]]:
         ours = self.sizes.get(size, size)
-        chosen = [ln for ln in self.lines if _match(ln["params"], ours, rule, eta, a, beta, grips)]
+        chosen = [
+            ln
+            for ln in self.lines
+            if _match(ln["params"], ours, rule, eta, a, beta, grips, temperature)
+        ]
         return sorted(chosen, key=lambda ln: int(ln["seed"]))
 
     def cell(self, cell: PaperCell, rule: str) -> list[Mapping[str, Any]]:
@@ -467,6 +477,7 @@ def _report_text(ens: _Ensembles, folder: Path, figures: Sequence[str]) -> str:
     md += _backbone_section(ens)
     md += _roughness_section(ens)
     md += _finite_size_section(ens)
+    md += _thermal_section(ens)
     if figures:
         md += ["### Figures", ""]
         captions = {
@@ -477,6 +488,9 @@ def _report_text(ens: _Ensembles, folder: Path, figures: Sequence[str]) -> str:
             "beta = 0.5, eta = a = 1",
             "paper_local_slope_sizes.png": "local slope against s / L for every size measured, "
             "beta = 0.5, eta = a = 1, random grid offsets",
+            "paper_thermal.png": f"the thermal rule at L = {THERMAL_SIZE}: broken bonds at "
+            "breakdown and D_f (default convention) against T, beta = 0.5, eta = a = 1 "
+            "(T = 0, the extremal rule, drawn at the left edge)",
         }
         for name in figures:
             md += [
@@ -848,6 +862,65 @@ def _finite_size_section(ens: _Ensembles) -> list[str]:
     return md
 
 
+def thermal_temperatures(ens: _Ensembles) -> list[float]:
+    """The temperatures ``T > 0`` measured at the thermal study's point (any reading)."""
+    found = set()
+    for ln in ens.lines:
+        params, temperature = ln["params"], float(ln["params"].get("temperature", 0.0))
+        size = ens.sizes.get(THERMAL_SIZE, THERMAL_SIZE)
+        if temperature > 0 and _match(
+            params, size, params["interface"], 1, 1, 0.5, "rigid", temperature
+        ):
+            found.add(temperature)
+    return sorted(found)
+
+
+def _thermal_section(ens: _Ensembles) -> list[str]:
+    temperatures = thermal_temperatures(ens)
+    if not temperatures:
+        return []
+    md = [
+        f"### The thermal rule (L = {THERMAL_SIZE}, beta = 0.5, eta = a = 1, beyond the paper)",
+        "",
+        "Bond `b` of the interface breaks with probability proportional to "
+        "`exp(-log y_b / T)` (docs/model.md, the stochastic relative); `T = 0` is the "
+        "extremal rule (the realizations of the tables above). Mean ± standard error over N "
+        "realizations (seeds 0..N-1); `D_f` in the default convention and with random grid "
+        "offsets; CPU per realization: simulation and the run's own measurements.",
+        "",
+        "| reading | T | N | n_broken | D_f default | D_f random | chemical length "
+        "| stop reasons | CPU s / realization |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    thermal_lines: list[Mapping[str, Any]] = []
+    for rule in RULES:
+        for temperature in (0.0, *temperatures):
+            chosen = ens.select(THERMAL_SIZE, rule, temperature=temperature)
+            if not chosen:
+                continue
+            if temperature > 0:
+                thermal_lines += chosen
+            nb = mean_se(ln["paper"]["n_broken"] for ln in chosen)
+            cl = mean_se(ln["paper"]["chemical_length"] for ln in chosen)
+            cpu = mean_se(float(ln.get("cpu_time", 0.0)) for ln in chosen)
+            stops: dict[str, int] = defaultdict(int)
+            for ln in chosen:
+                stops[str(ln.get("stop_reason"))] += 1
+            row = [rule, f"{temperature:g}", str(len(chosen)), _fmt(nb[0], nb[1], 1)]
+            row += [_fmt(*_stat(chosen, c)[:2]) for c in ("default", "random")]
+            row += [_fmt(cl[0], cl[1], 1), ", ".join(f"{k} {v}" for k, v in sorted(stops.items()))]
+            row.append("-" if cpu[0] is None else f"{cpu[0]:.2f}")
+            md.append("| " + " | ".join(row) + " |")
+    cpu_total = sum(float(ln.get("cpu_time", 0.0)) for ln in thermal_lines)
+    md += [
+        "",
+        f"The `T > 0` rows: {len(thermal_lines)} realizations, {cpu_total:.0f} s CPU"
+        f"{_wall_span(thermal_lines)} (the run's commands are listed under Run above).",
+        "",
+    ]
+    return md
+
+
 def _chi_with_bias(chosen: Sequence[Mapping[str, Any]], size: int, width: str) -> str:
     with_path = [ln for ln in chosen if "roughness" in ln["paper"]]
     if len(with_path) < 3:
@@ -1017,6 +1090,31 @@ def _figures(ens: _Ensembles, img: Path) -> list[Path]:
             ax.set_title(f"interface = {rule}", fontsize=9)
         axes[0].set_ylabel("-d log N / d log s")
         finish(fig, axes, "paper_local_slope_sizes.png", True)
+
+    temperatures = thermal_temperatures(ens)
+    if temperatures:
+        fig, axes = plt.subplots(1, 2, figsize=(9, 3.8))
+        cold = temperatures[0] / 3  # where T = 0 is drawn on the log axis
+        for rule in RULES:
+            rows: list[tuple[float, Any, float, Any, float]] = []
+            for temperature in (0.0, *temperatures):
+                chosen = ens.select(THERMAL_SIZE, rule, temperature=temperature)
+                if chosen:
+                    nb = mean_se(ln["paper"]["n_broken"] for ln in chosen)
+                    df = _stat(chosen, "default")
+                    rows.append((temperature or cold, nb[0], nb[1] or 0.0, df[0], df[1] or 0.0))
+            if not rows:
+                continue
+            t_x, nb_m, nb_e, df_m, df_e = zip(*rows, strict=True)
+            axes[0].errorbar(t_x, nb_m, yerr=nb_e, marker=marks[rule], capsize=3, label=rule)
+            axes[1].errorbar(t_x, df_m, yerr=df_e, marker=marks[rule], capsize=3, label=rule)
+        for ax, label in zip(axes, ("broken bonds at breakdown", "D_f (default)"), strict=True):
+            ax.set_xscale("log")
+            ax.axvline(cold * 1.7, color="0.8", lw=0.8)
+            ax.set_xlabel(f"T (T = 0 drawn at {cold:.2g})")
+            ax.set_ylabel(label)
+        axes[0].set_yscale("log")
+        finish(fig, axes, "paper_thermal.png", True)
     return written
 
 

@@ -46,7 +46,7 @@ from qbm_env.memory import check_memory, realization_bytes
 # cache folder continues the same ensemble. The approximate "cg" solver gets its own key.
 _NON_PHYSICS = ("solver", "cg_tol", "cache_dir")
 _EXACT_SOLVERS = ("auto", "direct", "woodbury")
-_FLOAT_FIELDS = ("alpha", "beta", "strain", "a", "x_sup", "eta")
+_FLOAT_FIELDS = ("alpha", "beta", "strain", "a", "x_sup", "eta", "temperature")
 THREAD_VARIABLES = (
     "OMP_NUM_THREADS",
     "OPENBLAS_NUM_THREADS",
@@ -62,10 +62,15 @@ _GUARD_FIX = "put the call under `if __name__ == '__main__':`"
 
 
 def point_params(config: QBMConfig) -> dict[str, Any]:
-    """The physical parameters of a point: the config without solver and cache settings."""
+    """The physical parameters of a point: the config without solver and cache settings.
+
+    ``temperature`` appears only when it is not 0 (:meth:`QBMConfig.to_dict`), so that the
+    points of the extremal rule keep the keys they had before the thermal rule.
+    """
     params = {k: v for k, v in config.to_dict().items() if k not in _NON_PHYSICS}
     for name in _FLOAT_FIELDS:
-        params[name] = float(params[name])
+        if name in params:
+            params[name] = float(params[name])
     return params
 
 
@@ -81,6 +86,8 @@ def point_label(params: Mapping[str, Any]) -> str:
     """A short human-readable name of a point, e.g. ``64x64 eta=1 a=1 beta=0.5``."""
     text = f"{params['width']}x{params['height']} eta={params['eta']:g} a={params['a']:g}"
     text += f" beta={params['beta']:g}"
+    if params.get("temperature", 0.0):
+        text += f" T={params['temperature']:g}"
     defaults = point_params(QBMConfig())
     for name in ("alpha", "strain", "x_sup", "boundary", "grips", "interface", "max_steps"):
         if params.get(name) != defaults[name]:

@@ -20,6 +20,7 @@ from qbm_env.config import QBMConfig, QBMConfigError
 # Config fields that may be an axis of a grid (besides ``size``).
 GRID_FIELDS = (
     "eta",
+    "temperature",
     "a",
     "beta",
     "alpha",
@@ -171,6 +172,10 @@ PAPER_PARTS = (
 )
 """The grids of the ``paper`` study set (``--sizes 128 --n 40`` for the larger lattices)."""
 
+THERMAL_TEMPERATURES = (0.0, 0.05, 0.1, 0.2, 0.3, 0.5, 1.0, 2.0)
+"""``T`` of the ``paper_thermal`` study: from the extremal rule over the crossover, where ``T``
+comes to the spread of ``log y`` on the interface (docs/paper.md says how it was chosen)."""
+
 
 SIZES = (64, 128)
 
@@ -243,6 +248,20 @@ STUDIES: dict[str, Study] = {
                 "interface": _RULES,
             },
             n=100,
+        ),
+        _study(
+            "paper_thermal",
+            "the thermal rule (docs/model.md): D_f and breakdown against the temperature T at "
+            "L = 64, eta = a = 1, beta = 0.5, both growth rules (the paper report covers it)",
+            axes={
+                "size": (64,),
+                "temperature": THERMAL_TEMPERATURES,
+                "eta": (1.0,),
+                "a": (1.0,),
+                "beta": (0.5,),
+                "interface": _RULES,
+            },
+            n=40,
         ),
     )
 }

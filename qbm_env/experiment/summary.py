@@ -149,6 +149,11 @@ def summarize(lines: Iterable[Mapping[str, Any]]) -> list[PointSummary]:
         if key not in groups:
             groups[key] = PointSummary(key, dict(ln["params"]), [])
         groups[key].lines.append(dict(ln))
+    # A line leaves out temperature = 0 (QBMConfig.to_dict): where another point has it, every
+    # point gets it, so that the table has one set of columns.
+    if any("temperature" in ps.params for ps in groups.values()):
+        for ps in groups.values():
+            ps.params.setdefault("temperature", 0.0)
     for ps in groups.values():
         ps.lines.sort(key=lambda ln: int(ln["seed"]))
         seeds = [int(ln["seed"]) for ln in ps.lines]
@@ -218,7 +223,17 @@ def _floats(values: Iterable[Any]) -> list[float]:
 COMMANDS_NAME = "commands.txt"
 
 # Order of the parameters in tables and in the sorting of points.
-PARAM_ORDER = ("width", "height", "eta", "a", "beta", "alpha", "interface", "boundary")
+PARAM_ORDER = (
+    "width",
+    "height",
+    "eta",
+    "temperature",
+    "a",
+    "beta",
+    "alpha",
+    "interface",
+    "boundary",
+)
 
 
 def _sort_key(params: Mapping[str, Any]) -> tuple[Any, ...]:
