@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from qbm_env.dynamics import thermal_probabilities
 from qbm_env.envs.qbm import QBMEnv
 
 
@@ -119,8 +120,7 @@ class ThermalPolicy(_Sampling):
     def probabilities(self, env: QBMEnv) -> tuple[np.ndarray, np.ndarray]:
         """Valid actions and their probabilities (computed stably, relative to ``y_min``)."""
         c = env.action_candidates()
-        w = np.exp(-(c.log_y - c.log_y.min()) / self.temperature)
-        return c.actions, w / w.sum()
+        return c.actions, thermal_probabilities(c.log_y, self.temperature)
 
     def act(self, obs: Any, env: QBMEnv) -> int:
         actions, p = self.probabilities(env)
