@@ -10,13 +10,14 @@ Where ``G`` comes from:
   ``(r, c) -> (r + 1, W - 1 - c)``, so the responses to unit forces on the nodes of row 0
   (a table of ``W x n_nodes`` 2x2 blocks) give every entry. The table does not depend on
   the disorder, the grips or the strain; it is built once per geometry and
-  ``(alpha, beta)`` and kept in the on-disk cache (:mod:`qbm_env.elastic.cache`), shared
-  by every realization and process;
-- periodic boundary with a table larger than ``TABLE_MAX_BYTES``: ``K0`` is factorised
-  once per process and the response to a source in row 0, column ``c`` is solved the first
-  time any node that the symmetries map onto it is asked for; every other entry follows
-  from those columns as from the table. A crack grows a few dozen columns wide, so a few
-  dozen row-0 columns serve it, however many nodes it has;
+  ``(alpha, beta)`` (by :mod:`qbm_env.elastic.bloch`: a Fourier transform along the period
+  and banded solves across the width) and kept in the on-disk cache
+  (:mod:`qbm_env.elastic.cache`), shared by every realization and process;
+- periodic boundary with a table larger than ``TABLE_MAX_BYTES``: the response to a source
+  in row 0, column ``c`` is solved the same way the first time any node that the
+  symmetries map onto it is asked for (no factorisation of the 2-D lattice); every other
+  entry follows from those columns as from the table. A crack grows a few dozen columns
+  wide, so a few dozen row-0 columns serve it, however many nodes it has;
 - free boundary (no such symmetry): ``K0`` is factorised once per process and the response
   to a node is solved for the first time that node joins the crack;
 - a cracked reference (``FactorGreen(..., intact=mask)``, ``beta > 0``): ``K0`` is the
@@ -44,13 +45,14 @@ from qbm_env.elastic.stiffness import stiffness_matrix
 from qbm_env.lattice import Lattice
 
 TABLE_MAX_BYTES = 3 << 30
-# Column store of the factorised Green's function (free boundary; periodic above the table
-# limit): when a new realization starts and the store is above this, it is emptied (columns
+# Column store of the Green's function solved on demand (free boundary; periodic above the
+# table limit): when a new realization starts and the store is above this, it is emptied (columns
 # are refilled on demand), so that a long-lived process does not grow without bound. A run
 # never evicts its own columns.
 COLUMN_STORE_MAX_BYTES = 2 << 30
 TABLE_VERSION = 2
 _RHS_CHUNK = 64
+_BLOCH_CHUNK = 2  # row-0 sources solved together by the Bloch solver (more: cache misses)
 
 
 class Green:
@@ -304,55 +306,27 @@ class PeriodicGreen(Green):
         return u
 
 
-class FactorGreen(Green):
-    """``G`` column by column from a sparse factorisation of ``K0`` (any boundary).
+class ColumnGreen(Green):
+    """``G`` column by column: the response to a source node is solved the first time it is
+    asked for, and kept.
 
-    The response to a node is solved the first time the node is asked for as a source and
-    kept (2 solves per node); a new realization empties the store when it has outgrown
-    ``COLUMN_STORE_MAX_BYTES``.
-
-    With ``intact`` (``beta > 0`` only) the reference is the cracked lattice of those bonds
-    instead of the intact one: ``K0`` is its stiffness on the nodes still joined to a grip
-    (positive definite: every bond block is), nodes of loose pieces get zero responses and
-    stay at rest, and :meth:`intact_displacement` is that lattice's equilibrium. The
-    default solver re-anchors its Woodbury update on such a reference as dense cracks grow
-    (:mod:`qbm_env.elastic.auto`).
+    Subclasses say how a response is solved (:meth:`_solve_sources`) and which nodes are
+    free (the others, grip nodes and loose pieces, get the zero response in slot 0 of the
+    store). A new realization empties the store when it has outgrown
+    ``COLUMN_STORE_MAX_BYTES``; a run never evicts its own columns.
     """
 
-    def __reduce__(self) -> tuple[object, tuple[object, ...]]:
-        if self.intact is None:
-            return super().__reduce__()
-        # a cracked reference pickles as its recipe; the columns are solved again on demand
-        return FactorGreen, (self._lattice, self.alpha, self.beta, self.intact, self.refine)
-
-    def __init__(
-        self,
-        lattice: Lattice,
-        alpha: float,
-        beta: float,
-        intact: np.ndarray | None = None,
-        refine: bool = True,
-    ) -> None:
+    def _init_store(self, lattice: Lattice, free_node: np.ndarray) -> None:
         self.n_nodes = lattice.n_nodes
         self._lattice = lattice
-        self.alpha, self.beta = float(alpha), float(beta)
-        if intact is None:
-            K, free = _free_stiffness(lattice, alpha, beta)
-        else:
-            self.intact = np.array(intact, dtype=bool)
-            K, free = _cracked_stiffness(lattice, alpha, beta, self.intact)
-        self._K = K
-        self._free = free
-        self._free_node = np.zeros(lattice.n_nodes, dtype=bool)
-        self._free_node[free[::2] // 2] = True
-        self.refine = refine
-        self._Kff = K[free][:, free].tocsr()
-        self._lu = _factorise(K, free)
-        self._free_pos = np.full(2 * lattice.n_nodes, -1, dtype=np.int64)
-        self._free_pos[free] = np.arange(len(free))
+        self._free_node = free_node
         self._lock = threading.Lock()
-        self.n_solved_sources = 0  # responses solved over the object's life (2 solves each)
+        self.n_solved_sources = 0  # responses solved over the object's life
         self._reset()
+
+    def _solve_sources(self, nodes: np.ndarray, out: np.ndarray) -> None:
+        """Fill ``out[k, p, a, b]``: ``u_a`` of node ``p``, unit force ``b`` on ``nodes[k]``."""
+        raise NotImplementedError
 
     def _reset(self) -> None:
         # slot 0 is the zero response (grip sources, and loose pieces of a cracked lattice)
@@ -373,18 +347,11 @@ class FactorGreen(Green):
         start = self._n_slots
         stop = start + len(need)
         if stop > len(self._cols):
-            grown = np.zeros((max(stop, 2 * len(self._cols)), self.n_nodes, 2, 2))
+            # grow by half: at 1024x1024 a response is 32 MiB, so doubling would overshoot
+            grown = np.zeros((max(stop, len(self._cols) * 3 // 2), self.n_nodes, 2, 2))
             grown[:start] = self._cols[:start]
             self._cols = grown
-        _node_responses(
-            self._lu,
-            self._Kff,
-            self._free,
-            self._free_pos,
-            need,
-            self._cols[start:stop],
-            refine=self.refine,
-        )
+        self._solve_sources(need, self._cols[start:stop])
         self._slot[need] = np.arange(start, stop)
         self._n_slots = stop
         self.n_solved_sources += len(need)
@@ -408,6 +375,57 @@ class FactorGreen(Green):
             self._ensure(np.array([q], dtype=np.int64))
             return self._cols[self._slot[q]][p]
 
+
+class FactorGreen(ColumnGreen):
+    """``G`` column by column from a sparse factorisation of ``K0`` (any boundary).
+
+    The response to a node is solved the first time the node is asked for as a source and
+    kept (2 solves per node; :class:`ColumnGreen`).
+
+    With ``intact`` (``beta > 0`` only) the reference is the cracked lattice of those bonds
+    instead of the intact one: ``K0`` is its stiffness on the nodes still joined to a grip
+    (positive definite: every bond block is), nodes of loose pieces get zero responses and
+    stay at rest, and :meth:`intact_displacement` is that lattice's equilibrium. The
+    default solver re-anchors its Woodbury update on such a reference as dense cracks
+    grow (:mod:`qbm_env.elastic.auto`).
+    """
+
+    def __reduce__(self) -> tuple[object, tuple[object, ...]]:
+        if self.intact is None:
+            return super().__reduce__()
+        # a cracked reference pickles as its recipe; the columns are solved again on demand
+        return FactorGreen, (self._lattice, self.alpha, self.beta, self.intact, self.refine)
+
+    def __init__(
+        self,
+        lattice: Lattice,
+        alpha: float,
+        beta: float,
+        intact: np.ndarray | None = None,
+        refine: bool = True,
+    ) -> None:
+        self.alpha, self.beta = float(alpha), float(beta)
+        if intact is None:
+            K, free = _free_stiffness(lattice, alpha, beta)
+        else:
+            self.intact = np.array(intact, dtype=bool)
+            K, free = _cracked_stiffness(lattice, alpha, beta, self.intact)
+        self._K = K
+        self._free = free
+        free_node = np.zeros(lattice.n_nodes, dtype=bool)
+        free_node[free[::2] // 2] = True
+        self.refine = refine
+        self._Kff = K[free][:, free].tocsr()
+        self._lu = _factorise(K, free)
+        self._free_pos = np.full(2 * lattice.n_nodes, -1, dtype=np.int64)
+        self._free_pos[free] = np.arange(len(free))
+        self._init_store(lattice, free_node)
+
+    def _solve_sources(self, nodes: np.ndarray, out: np.ndarray) -> None:
+        _node_responses(
+            self._lu, self._Kff, self._free, self._free_pos, nodes, out, refine=self.refine
+        )
+
     def intact_displacement(self, u_grip: np.ndarray) -> np.ndarray:
         u = u_grip.copy().ravel()
         u[self._free] = _solve_refined(
@@ -416,25 +434,32 @@ class FactorGreen(Green):
         return u.reshape(-1, 2)
 
 
-class LazyPeriodicGreen(FactorGreen):
+class LazyPeriodicGreen(ColumnGreen):
     """``G`` of a periodic lattice from row-0 responses solved on demand (no table).
 
     The same symmetries as :class:`PeriodicGreen` map every source onto a source in row 0;
-    the response to the row-0 source in column ``c`` (node ``c``) is solved from the
-    factorisation the first time a node mapped onto it is asked for, and kept in
-    :class:`FactorGreen`'s store (trimmed by a new realization above
-    ``COLUMN_STORE_MAX_BYTES``). For lattices whose full table exceeds ``TABLE_MAX_BYTES``.
+    the response to the row-0 source in column ``c`` (node ``c``) is solved the first time a
+    node mapped onto it is asked for, by a Fourier transform along the period and banded
+    solves across the width (:class:`~qbm_env.elastic.bloch.BlochSolver`: no factorisation
+    of the 2-D lattice), and kept in :class:`ColumnGreen`'s store. For lattices whose full
+    table exceeds ``TABLE_MAX_BYTES``.
     """
 
     def __init__(self, lattice: Lattice, alpha: float, beta: float) -> None:
-        if lattice.boundary != "periodic" or lattice.height % 2:
-            raise ValueError(
-                f"LazyPeriodicGreen needs a periodic lattice of even height, got boundary="
-                f"{lattice.boundary!r}, height={lattice.height}"
-            )
-        super().__init__(lattice, alpha, beta)
+        from qbm_env.elastic.bloch import BlochSolver
+
+        self.bloch = BlochSolver(lattice, alpha, beta)  # checks periodic, even height
+        self.alpha, self.beta = float(alpha), float(beta)
         self.width = lattice.width
         self.height = lattice.height
+        self._init_store(lattice, lattice.grip == 0)
+
+    def _solve_sources(self, nodes: np.ndarray, out: np.ndarray) -> None:
+        # only row-0 sources reach the store (pairs, from_source and prepare map onto them)
+        with single_threaded_blas():
+            for lo in range(0, len(nodes), _BLOCH_CHUNK):
+                chunk = nodes[lo : lo + _BLOCH_CHUNK]
+                out[lo : lo + len(chunk)] = self.bloch.row0_responses(chunk % self.width)
 
     def pairs(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:
         src, tgt, odd = _row0_image(self.width, self.height, p, q)
@@ -448,19 +473,25 @@ class LazyPeriodicGreen(FactorGreen):
         src, _, _ = _row0_image(self.width, self.height, sources, sources)
         super().prepare(src)
 
+    def intact_displacement(self, u_grip: np.ndarray) -> np.ndarray:
+        return self.bloch.intact_displacement(u_grip)
+
 
 def build_periodic_table(lattice: Lattice, alpha: float, beta: float, out: np.ndarray) -> None:
-    """Fill ``out`` (W, n_nodes, 2, 2) with the responses to unit forces on row 0."""
-    K, free = _free_stiffness(lattice, alpha, beta)
-    Kff = K[free][:, free].tocsr()
-    lu = _factorise(K, free)
-    free_pos = np.full(2 * lattice.n_nodes, -1, dtype=np.int64)
-    free_pos[free] = np.arange(len(free))
+    """Fill ``out`` (W, n_nodes, 2, 2) with the responses to unit forces on row 0.
+
+    Solved by :class:`~qbm_env.elastic.bloch.BlochSolver` (a Fourier transform along the
+    period, banded solves across the width, one step of iterative refinement).
+    """
+    from qbm_env.elastic.bloch import BlochSolver
+
+    bloch = BlochSolver(lattice, alpha, beta)
     W = lattice.width
-    sources = np.flatnonzero(lattice.grip[:W] == 0)
     out[...] = 0.0
-    # the row-0 sources are a contiguous run of columns (all but the two grip columns)
-    _node_responses(lu, Kff, free, free_pos, sources, out[sources[0] : sources[-1] + 1])
+    with single_threaded_blas():
+        for lo in range(1, W - 1, _BLOCH_CHUNK):
+            columns = np.arange(lo, min(lo + _BLOCH_CHUNK, W - 1))
+            out[columns] = bloch.row0_responses(columns)
 
 
 def table_key(lattice: Lattice, alpha: float, beta: float) -> dict[str, object]:
@@ -503,9 +534,9 @@ def green_for(lattice: Lattice, config: QBMConfig) -> Green:
     """The (process-wide shared) Green's function for a lattice and ``(alpha, beta)``.
 
     Periodic lattices whose table fits ``TABLE_MAX_BYTES`` use the on-disk cache, larger
-    periodic ones row-0 responses solved on demand (:class:`LazyPeriodicGreen`), free ones
-    node responses solved on demand (:class:`FactorGreen`); both from a factorisation made
-    once per process.
+    periodic ones row-0 responses solved on demand by Bloch modes
+    (:class:`LazyPeriodicGreen`), free ones node responses solved on demand from a
+    factorisation made once per process (:class:`FactorGreen`).
     """
     config = config.model_units()  # G depends on beta/alpha alone (in units of 1/alpha)
     use_table = uses_table(lattice)
@@ -558,7 +589,7 @@ def green_for(lattice: Lattice, config: QBMConfig) -> Green:
 
 
 def uses_table(lattice: Lattice) -> bool:
-    """Whether the solver takes ``G`` from the on-disk periodic table (else a factorisation)."""
+    """Whether the solver takes ``G`` from the on-disk periodic table (else on demand)."""
     return lattice.boundary == "periodic" and (
         table_bytes(lattice.width, lattice.height) <= TABLE_MAX_BYTES
     )
