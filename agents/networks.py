@@ -225,6 +225,10 @@ class SlotPolicy(MaskableMultiInputActorCriticPolicy):
             nn.Linear(n_inputs, hidden), nn.Tanh(), nn.Linear(hidden, hidden), nn.Tanh()
         )
         self.action_net = nn.Linear(hidden, 1)
+        # A linear path from the inputs to the logit, starting at zero: the extremal rule is
+        # linear in the inputs (log y = log x - (eta/2) log V, both in log form), so it is
+        # learnt in few gradient steps, and the embedding learns what is not linear.
+        self.skip = nn.Linear(n_inputs, 1, bias=False)
         self.value_head = nn.Sequential(nn.Linear(2 * hidden + 1, hidden), nn.Tanh())
         self.value_net = nn.Linear(hidden, 1)
         if self.ortho_init:
@@ -239,6 +243,7 @@ class SlotPolicy(MaskableMultiInputActorCriticPolicy):
                 (self.value_net, 1.0),
             ):
                 module.apply(partial(self.init_weights, gain=gain))
+            nn.init.zeros_(self.skip.weight)
         self.optimizer = self.optimizer_class(
             self.parameters(),
             lr=lr_schedule(1),  # type: ignore[call-arg]
@@ -270,8 +275,9 @@ class SlotPolicy(MaskableMultiInputActorCriticPolicy):
         """Per observation, the maximum of its rows' embeddings, shape (B, hidden).
 
         The row holding each maximum is found without gradient, in a padded
-        ``(B, longest, hidden)`` block, and the maxima are gathered from ``h``: the backward
-        pass then scatters ``B x hidden`` values, where that of torch's
+        ``(B, longest, hidden)`` block (filled by one row copy, reduced by ``max``, which is
+        twice as fast as ``argmax`` there), and the maxima are gathered from ``h``: the
+        backward pass then scatters ``B x hidden`` values, where that of torch's
         ``scatter_reduce("amax")`` or of the block's ``amax`` costs several passes over every
         row. tanh embeddings lie in (-1, 1): -1 pads, and is the maximum of an observation with
         no valid slot.
@@ -281,9 +287,11 @@ class SlotPolicy(MaskableMultiInputActorCriticPolicy):
             return h.new_full((n_obs, hidden), -1.0)
         start = torch.cumsum(count, 0) - count
         with torch.no_grad():
+            longest = int(count.max())
             rank = torch.arange(len(h)) - start[batch]
-            block = h.new_full((n_obs, int(count.max()), hidden), -1.0)
-            row = block.index_put_((batch, rank), h).argmax(dim=1) + start[:, None]
+            block = h.new_full((n_obs * longest, hidden), -1.0)
+            block.index_copy_(0, batch * longest + rank, h.detach())
+            row = block.view(n_obs, longest, hidden).max(dim=1).indices + start[:, None]
         present = (count > 0)[:, None]
         top = h.gather(0, torch.where(present, row, 0).clamp_(max=len(h) - 1))
         return torch.where(present, top, -1.0)
@@ -291,7 +299,7 @@ class SlotPolicy(MaskableMultiInputActorCriticPolicy):
     def _distribution(
         self, packed: PackedSlots, h: torch.Tensor, action_masks: Any
     ) -> SlotDistribution:
-        score = self.action_net(h).squeeze(-1)
+        score = (self.action_net(h) + self.skip(packed.inputs)).squeeze(-1)
         if action_masks is not None:
             allowed = torch.as_tensor(action_masks, dtype=torch.bool).reshape(packed.shape)
             keep = allowed[packed.batch, packed.slot]

@@ -16,8 +16,8 @@ network scores every valid slot; ``--policy mlp`` for SB3's ``MultiInputPolicy``
 has no action masks; it is meant for ``--observation candidates``, where an invalid action (an
 empty candidate slot) falls back to the extremal bond with the ``invalid`` penalty.
 
-The training defaults: rollouts of 4 envs x 64 steps, 10 passes in minibatches of 64, one
-torch thread; see the throughput table of ``qbm bench train``.
+The training defaults: rollouts of 4 envs x 64 steps, 5 passes in minibatches of 64 at a step
+size of 6e-4, one torch thread; see the throughput table of ``qbm bench train``.
 """
 
 from __future__ import annotations
@@ -40,6 +40,7 @@ from agents.compare import (
 from qbm_env.config import QBMConfig
 
 ALGOS = ("maskable_ppo", "ppo")
+VEC_KINDS = ("dummy", "subproc")
 POLICIES = ("slots", "mlp")
 BASELINES = ("extremal", "random", "largest_field", "smallest_threshold", "thermal:0.5")
 #: The modules training needs, all from the ``agents`` extra.
@@ -67,6 +68,11 @@ def _make_env(config: QBMConfig, env_options: dict[str, Any], monitor_dir: Path,
         return Monitor(env, str(monitor_dir / f"{rank}"))
 
     return build
+
+
+def uses_observed_masks(algo: str, observation: str) -> bool:
+    """Whether the action masks come from the observations (:class:`agents.vec.ObservedMasks`)."""
+    return algo == "maskable_ppo" and observation == "interface"
 
 
 def env_options_for(
@@ -109,8 +115,8 @@ def make_model(
     seed: int = 0,
     n_steps: int = 64,
     batch_size: int = 64,
-    n_epochs: int = 10,
-    learning_rate: float = 3e-4,
+    n_epochs: int = 5,
+    learning_rate: float = 6e-4,
     gamma: float = 0.99,
     ent_coef: float = 0.0,
     net_arch: Sequence[int] = (64, 64),
@@ -174,7 +180,7 @@ def train(
     vec: str = "dummy",
     n_steps: int = 64,
     batch_size: int = 64,
-    learning_rate: float = 3e-4,
+    learning_rate: float = 6e-4,
     gamma: float = 0.99,
     ent_coef: float = 0.0,
     net_arch: Sequence[int] = (64, 64),
@@ -185,7 +191,7 @@ def train(
     checkpoints: int = 4,
     verbose: int = 0,
     torch_threads: int = 1,
-    n_epochs: int = 10,
+    n_epochs: int = 5,
     hidden: int = 32,
     env_kwargs: dict[str, Any] | None = None,
 ) -> Path:
@@ -196,13 +202,15 @@ def train(
     env: a rollout holds ``n_steps * n_envs`` steps, split into minibatches of
     ``batch_size`` for ``n_epochs`` passes. The ``n_envs`` training envs start from
     realizations ``seed, seed + 1, ...`` and then draw the next realizations from their own
-    generators. ``torch_threads`` sets torch's intra-op threads: the networks are small, and
-    on a 2-core machine a second thread that competes with the simulation slows each layer
-    down. ``env_kwargs`` are further env options (for example ``features``), saved with the
-    model.
+    generators. ``torch_threads`` sets torch's intra-op threads in the PPO updates (the
+    rollouts use one: their forward passes are small, between env steps); 1 suits trainings
+    that share the machine, 2 a single training on a 2-core machine. ``vec="subproc"`` steps
+    each env in a process of its own (measured slower than ``"dummy"`` at 32 x 32, where the
+    updates, not the envs, bound ``learn()``). ``env_kwargs`` are further env options (for
+    example ``features``), saved with the model.
     """
-    if vec not in ("dummy", "subproc"):
-        raise ValueError(f"vec={vec!r}: must be 'dummy' or 'subproc'")
+    if vec not in VEC_KINDS:
+        raise ValueError(f"vec={vec!r}: must be one of {list(VEC_KINDS)}")
     env_options = env_options_for(algo, observation, reward, capacity, k)
     env_options.update(env_kwargs or {})
     observation = env_options["observation"]
@@ -214,15 +222,16 @@ def train(
             f"smallest dimension for SB3), got {config.width}x{config.height}"
         )
     import torch
-    from stable_baselines3.common.callbacks import CheckpointCallback
+    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
     from stable_baselines3.common.logger import configure
-    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    from agents.vec import UpdateThreads, make_venv
 
     torch.set_num_threads(torch_threads)
     run = Path(run_dir)
     (run / "monitor").mkdir(parents=True, exist_ok=True)
     fns = [_make_env(config, env_options, run / "monitor", i) for i in range(n_envs)]
-    venv = SubprocVecEnv(fns) if vec == "subproc" else DummyVecEnv(fns)
+    venv = make_venv(fns, vec, observed_masks=uses_observed_masks(algo, observation))
     venv.seed(seed)
     try:
         model, policy, hyper = make_model(
@@ -243,7 +252,12 @@ def train(
         )
         model.set_logger(configure(str(run), ["csv"] + (["stdout"] if verbose else [])))
         save_freq = max(1, timesteps // (max(1, checkpoints) * n_envs))
-        callback = CheckpointCallback(save_freq, str(run / "checkpoints"), name_prefix="model")
+        callback = CallbackList(
+            [
+                CheckpointCallback(save_freq, str(run / "checkpoints"), name_prefix="model"),
+                UpdateThreads(torch_threads),
+            ]
+        )
         try:
             model.learn(total_timesteps=timesteps, callback=callback)
         finally:
@@ -311,8 +325,8 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--vec", default="dummy", help="dummy | subproc [dummy]")
     parser.add_argument("--n-steps", type=int, default=64, help="rollout steps per env [64]")
     parser.add_argument("--batch-size", type=int, default=64, help="PPO minibatch [64]")
-    parser.add_argument("--n-epochs", type=int, default=10, help="passes per rollout [10]")
-    parser.add_argument("--learning-rate", type=float, default=3e-4)
+    parser.add_argument("--n-epochs", type=int, default=5, help="passes per rollout [5]")
+    parser.add_argument("--learning-rate", type=float, default=6e-4, help="Adam step [6e-4]")
     parser.add_argument("--ent-coef", type=float, default=0.0)
     parser.add_argument(
         "--policy", default=None, help="slots | mlp (MaskablePPO on interface) [slots]"
@@ -324,7 +338,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--eval-seeds", default="1000-1009", help="evaluation seeds [1000-1009]")
     parser.add_argument("--no-eval", action="store_true", help="train only")
     parser.add_argument("--jobs", type=int, default=1, help="evaluation worker processes [1]")
-    parser.add_argument("--torch-threads", type=int, default=1, help="torch threads [1]")
+    parser.add_argument(
+        "--torch-threads", type=int, default=1, help="torch threads in the PPO updates [1]"
+    )
     parser.add_argument("--verbose", type=int, default=0)
     add_model_options(parser)
 

@@ -403,3 +403,73 @@ def test_slot_rollout_buffer_keeps_only_the_slots_the_rollout_used():
     assert buffer.mask_dims == used < venv.action_space.n
     assert all(v.shape == (32, used) for v in buffer.observations.values())
     assert buffer.action_masks.shape == (32, used)
+
+
+def test_observed_masks_are_the_envs_action_masks_across_episode_ends():
+    """ObservedMasks answers action_masks from the observations, identical to asking the envs."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from agents.vec import ObservedMasks
+
+    config = QBMConfig(width=6, height=6)
+    inner = DummyVecEnv([lambda: QBMEnv.from_config(config, metrics=())] * 2)
+    venv = ObservedMasks(inner)
+    venv.seed(0)
+    venv.reset()
+    rng = np.random.default_rng(0)
+    episodes = 0
+    for _ in range(300):
+        masks = np.stack(venv.env_method("action_masks"))
+        np.testing.assert_array_equal(masks, np.stack(inner.env_method("action_masks")))
+        assert masks.any(axis=1).all()
+        np.testing.assert_array_equal(venv.env_method("action_masks", indices=[1])[0], masks[1])
+        _, _, dones, _ = venv.step(np.array([rng.choice(np.flatnonzero(m)) for m in masks]))
+        episodes += int(dones.sum())
+    assert episodes >= 2
+    assert venv.env_method("extremal_action") == inner.env_method("extremal_action")
+
+
+def test_update_threads_uses_one_thread_in_rollouts_and_n_in_updates():
+    import torch
+
+    from agents.vec import UpdateThreads
+
+    before = torch.get_num_threads()
+    try:
+        callback = UpdateThreads(2)
+        callback.on_rollout_start()
+        assert torch.get_num_threads() == 1
+        callback.on_rollout_end()
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+
+
+def test_slot_policy_skip_path_alone_gives_the_extremal_rule():
+    """With the embedding's logit at zero, a weight -1 on log_y makes the mode the extremal bond."""
+    import torch
+    from sb3_contrib import MaskablePPO
+
+    from agents.networks import SlotPolicy
+
+    env = QBMEnv.from_config(SMALL)
+    model = MaskablePPO(SlotPolicy, env, n_steps=32, batch_size=16, seed=0, device="cpu")
+    policy = model.policy
+    assert not policy.skip.weight.any()  # the linear path starts at zero
+    keys = policy.features_extractor.keys
+    with torch.no_grad():
+        policy.action_net.weight.zero_()
+        policy.action_net.bias.zero_()
+        policy.skip.weight[0, keys.index("log_y")] = -1.0
+    obs, _ = env.reset(seed=3)
+    for _ in range(10):
+        action, _ = model.predict(obs, action_masks=env.action_masks(), deterministic=True)
+        assert int(action) == env.extremal_action()
+        obs, *_ = env.step(int(action))
+
+
+def test_bench_train_subprocess_envs_need_the_wall_clock(capsys):
+    from qbm_env.cli import main as qbm
+
+    assert qbm(["bench", "train", "--sizes", "6", "--vec", "subproc"]) == 2
+    assert "clock='wall'" in capsys.readouterr().err

@@ -28,6 +28,7 @@ import platform
 import sys
 import time
 from collections.abc import Callable, Sequence
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -36,7 +37,7 @@ from qbm_env.config import QBMConfig
 
 CLOCKS: dict[str, Callable[[], float]] = {"cpu": time.process_time, "wall": time.perf_counter}
 #: Training keywords of :func:`agents.train.make_model` the benchmark passes on.
-SETTINGS = ("n_steps", "batch_size", "n_epochs", "hidden")
+SETTINGS = ("n_steps", "batch_size", "n_epochs", "learning_rate", "hidden")
 
 
 def time_env(
@@ -67,16 +68,17 @@ def time_env(
     return steps / (clock() - t0)
 
 
-def _model(config: QBMConfig, seed: int, n_envs: int, settings: dict[str, Any]) -> Any:
-    from stable_baselines3.common.vec_env import DummyVecEnv
-
-    from agents.train import make_model
+def _build_env(config: QBMConfig) -> Any:
     from qbm_env.envs.qbm import QBMEnv
 
-    def build() -> QBMEnv:
-        return QBMEnv.from_config(config, observation="interface", metrics=())
+    return QBMEnv.from_config(config, observation="interface", metrics=())
 
-    venv = DummyVecEnv([build] * n_envs)
+
+def _model(config: QBMConfig, seed: int, n_envs: int, vec: str, settings: dict[str, Any]) -> Any:
+    from agents.train import make_model
+    from agents.vec import make_venv
+
+    venv = make_venv([partial(_build_env, config)] * n_envs, vec, observed_masks=True)
     venv.seed(seed)
     model, _, _ = make_model(venv, "interface", seed=seed, **settings)
     return model
@@ -87,11 +89,12 @@ def time_rollouts(
     steps: int,
     seed: int,
     n_envs: int,
+    vec: str,
     settings: dict[str, Any],
     clock: Callable[[], float],
 ) -> float:
     """Env steps per second of ``collect_rollouts`` alone, about ``steps`` steps."""
-    model = _model(config, seed, n_envs, settings)
+    model = _model(config, seed, n_envs, vec, settings)
     _, callback = model._setup_learn(steps, None)
     callback.on_training_start(locals(), globals())
     t0 = clock()
@@ -107,13 +110,20 @@ def time_learn(
     steps: int,
     seed: int,
     n_envs: int,
+    vec: str,
     settings: dict[str, Any],
     clock: Callable[[], float],
+    torch_threads: int = 1,
 ) -> float:
-    """Env steps per second of ``learn()`` for about ``steps`` steps (rollouts and updates)."""
-    model = _model(config, seed, n_envs, settings)
+    """Env steps per second of ``learn()`` for about ``steps`` steps (rollouts and updates).
+
+    ``torch_threads``: torch's threads in the updates (one in the rollouts), as in training.
+    """
+    from agents.vec import UpdateThreads
+
+    model = _model(config, seed, n_envs, vec, settings)
     t0 = clock()
-    model.learn(total_timesteps=steps)
+    model.learn(total_timesteps=steps, callback=UpdateThreads(torch_threads))
     elapsed = clock() - t0
     model.env.close()
     return model.num_timesteps / elapsed
@@ -126,21 +136,28 @@ def bench(
     n_envs: int = 4,
     clock: str = "cpu",
     torch_threads: int = 1,
+    vec: str = "dummy",
     **settings: Any,
 ) -> list[dict[str, Any]]:
     """One row per size: env (random, extremal), rollout and ``learn()`` steps per second.
 
-    ``settings``: ``n_steps``, ``batch_size``, ``n_epochs``, ``hidden`` of
-    :func:`agents.train.make_model` (its defaults where not given).
+    ``settings``: ``n_steps``, ``batch_size``, ``n_epochs``, ``learning_rate``, ``hidden`` of
+    :func:`agents.train.make_model` (its defaults where not given). ``vec="subproc"`` runs
+    each training env in a process of its own, whose time only the wall clock sees.
     """
     if clock not in CLOCKS:
         raise ValueError(f"clock={clock!r}: must be one of {sorted(CLOCKS)}")
+    if vec == "subproc" and clock == "cpu":
+        raise ValueError(
+            "vec='subproc' steps the envs in other processes, which the cpu clock does not "
+            "count: use clock='wall'"
+        )
     unknown = set(settings) - set(SETTINGS)
     if unknown:
         raise ValueError(f"unknown settings {sorted(unknown)}: expected some of {SETTINGS}")
     import torch
 
-    torch.set_num_threads(torch_threads)
+    torch.set_num_threads(1)
     tick = CLOCKS[clock]
     rows = []
     for size in sizes:
@@ -151,8 +168,10 @@ def bench(
                 "steps": steps,
                 "env_random": time_env(config, steps, seed, n_envs, "random", tick),
                 "env_extremal": time_env(config, steps, seed, n_envs, "extremal", tick),
-                "rollout": time_rollouts(config, steps, seed, n_envs, settings, tick),
-                "learn": time_learn(config, steps, seed, n_envs, settings, tick),
+                "rollout": time_rollouts(config, steps, seed, n_envs, vec, settings, tick),
+                "learn": time_learn(
+                    config, steps, seed, n_envs, vec, settings, tick, torch_threads
+                ),
             }
         )
     return rows
@@ -210,11 +229,15 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--steps", type=int, default=2048, help="env steps per figure [2048]")
     parser.add_argument("--seed", type=int, default=0, help="first realization and torch seed [0]")
     parser.add_argument("--n-envs", type=int, default=4, help="training envs [4]")
+    parser.add_argument("--vec", default="dummy", help="dummy | subproc [dummy]")
     parser.add_argument("--n-steps", type=int, default=None, help="rollout steps per env")
     parser.add_argument("--batch-size", type=int, default=None, help="PPO minibatch")
     parser.add_argument("--n-epochs", type=int, default=None, help="PPO passes per rollout")
+    parser.add_argument("--learning-rate", type=float, default=None, help="Adam step size")
     parser.add_argument("--hidden", type=int, default=None, help="SlotPolicy width")
-    parser.add_argument("--torch-threads", type=int, default=1, help="torch threads [1]")
+    parser.add_argument(
+        "--torch-threads", type=int, default=1, help="torch threads in the updates [1]"
+    )
     parser.add_argument("--clock", default="cpu", help="cpu | wall [cpu]")
 
 
@@ -230,6 +253,7 @@ def run_from_args(args: argparse.Namespace) -> int:
             n_envs=args.n_envs,
             clock=args.clock,
             torch_threads=args.torch_threads,
+            vec=args.vec,
             **settings,
         )
         info = machine(load_before)
