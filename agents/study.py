@@ -704,16 +704,21 @@ def task_rows(
         if not eps:
             continue
         row: dict[str, Any] = {"policy": name, "n": len(eps)}
+        pooled_rows = any("pooled" in rec for rec in eps.values())
         for key, _ in COLUMNS:
             per_seed = {s: _value(rec, key, task.reward) for s, rec in eps.items()}
             m, half, n = mean_ci(list(per_seed.values()))
-            row[key], row[key + "_ci"], row[key + "_n"] = m, half, n
             diffs = []
             for s, mine in per_seed.items():
                 ref = metric_value(extremal[s], key, task.reward) if s in extremal else None
                 if mine is not None and ref is not None:
                     diffs.append(mine - float(ref))
             d, dhalf, dn = mean_ci(diffs)
+            if pooled_rows:
+                # the interval of the pooled agent includes the spread between its trainings
+                m, half = two_level_ci(_run_matrix(eps, key, task.reward))
+                d, dhalf = two_level_ci(_run_matrix(eps, key, task.reward, extremal))
+            row[key], row[key + "_ci"], row[key + "_n"] = m, half, n
             row["d_" + key], row["d_" + key + "_ci"], row["d_" + key + "_n"] = d, dhalf, dn
         for spec in task.references:
             # the optimality gap (or the gap to the planner): return minus the reference's
@@ -732,6 +737,60 @@ def task_rows(
         rows.append(row)
     fit = ", ".join(f"s = {a:g}..{b:g}" for a, b in sorted(ranges)) or "n/a"
     return rows, fit
+
+
+BOOTSTRAP_SAMPLES = 4000
+
+
+def two_level_ci(values: np.ndarray, seed: int = 0) -> tuple[float, float]:
+    """Mean of a ``(trainings, evaluation seeds)`` array and the half-width of its 95% interval.
+
+    The interval is that of a two-level bootstrap: the trainings are resampled, then the
+    evaluation seeds (shared by every training), and the mean over the resampled cells (NaN:
+    missing) is taken each time; half the width between the 2.5% and 97.5% quantiles is
+    returned. So the interval includes the spread between training seeds, which an interval
+    over the evaluation seeds of the per-seed means leaves out. Fixed generator seed:
+    reproducible.
+    """
+    x = np.asarray(values, dtype=float)
+    if not np.isfinite(x).any():
+        return math.nan, math.nan
+    rng = np.random.default_rng(seed)
+    n_runs, n_seeds = x.shape
+    runs = rng.integers(0, n_runs, (BOOTSTRAP_SAMPLES, n_runs))
+    seeds = rng.integers(0, n_seeds, (BOOTSTRAP_SAMPLES, n_seeds))
+    cells = x[runs[:, :, None], seeds[:, None, :]].reshape(BOOTSTRAP_SAMPLES, -1)
+    finite = np.isfinite(cells)
+    counts = finite.sum(axis=1)
+    means = np.where(finite, cells, 0.0).sum(axis=1)[counts > 0] / counts[counts > 0]
+    lo, hi = np.quantile(means, [0.025, 0.975])
+    return float(np.nanmean(x)), float(hi - lo) / 2
+
+
+def _run_matrix(
+    eps: Mapping[int, Mapping[str, Any]],
+    key: str,
+    reward: str,
+    minus: Mapping[int, Mapping[str, Any]] | None = None,
+) -> np.ndarray:
+    """A pooled agent's metric as a ``(trainings, evaluation seeds)`` array (NaN: missing).
+
+    ``minus``: the records of the policy to subtract on the same seeds (paired differences).
+    """
+    seeds = sorted(eps)
+    labels = sorted({r["policy"] for s in seeds for r in eps[s]["pooled"]})
+    out = np.full((len(labels), len(seeds)), np.nan)
+    for j, s in enumerate(seeds):
+        ref = None
+        if minus is not None:
+            ref = metric_value(minus[s], key, reward) if s in minus else None
+            if ref is None or not math.isfinite(float(ref)):
+                continue
+        for r in eps[s]["pooled"]:
+            v = metric_value(r, key, reward)
+            if v is not None and math.isfinite(float(v)):
+                out[labels.index(r["policy"]), j] = float(v) - (float(ref) if ref is not None else 0.0)
+    return out
 
 
 def _value(rec: Mapping[str, Any], key: str, reward: str) -> float | None:

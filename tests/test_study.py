@@ -24,6 +24,7 @@ from agents.study import (
     mean_ci,
     parse_study,
     run_study,
+    two_level_ci,
 )
 from agents.study import main as study_main
 from qbm_env import QBMConfig, Simulation
@@ -172,6 +173,25 @@ def test_mean_ci_is_the_t_interval_and_returns_follow_the_reward_weights():
     assert episode_return(rec, "regret") == -2.0
     assert episode_return(rec, "steps") == -9.0
     assert episode_return(rec, "strength") == 0.5
+
+
+def test_two_level_interval_includes_the_spread_between_trainings():
+    rng = np.random.default_rng(0)
+    lattice = rng.normal(0.0, 1.0, 100)  # what the evaluation seeds share
+    same = np.stack([lattice + rng.normal(0.0, 0.1, 100) for _ in range(3)])
+    m, half = two_level_ci(same)
+    _, t_half, _ = mean_ci(same.mean(axis=0))
+    assert m == pytest.approx(same.mean()) and half == pytest.approx(t_half, rel=0.25)
+    # trainings that differ by +-2: the per-seed means hide it, the two-level interval does not
+    apart = same + np.array([-2.0, 0.0, 2.0])[:, None]
+    _, apart_half = two_level_ci(apart)
+    assert mean_ci(apart.mean(axis=0))[1] == pytest.approx(t_half)
+    assert apart_half > 5 * t_half
+    holes = apart.copy()
+    holes[1, :50] = np.nan
+    assert math.isfinite(two_level_ci(holes)[1])
+    assert two_level_ci(apart) == two_level_ci(apart)  # fixed generator
+    assert all(math.isnan(v) for v in two_level_ci(np.full((3, 4), np.nan)))
 
 
 # --------------------------------------------------------------------------- the study

@@ -78,9 +78,12 @@ def _model(config: QBMConfig, seed: int, n_envs: int, vec: str, settings: dict[s
     from agents.train import make_model
     from agents.vec import make_venv
 
+    from stable_baselines3.common.logger import Logger
+
     venv = make_venv([partial(_build_env, config)] * n_envs, vec, observed_masks=True)
     venv.seed(seed)
     model, _, _ = make_model(venv, "interface", seed=seed, **settings)
+    model.set_logger(Logger(folder=None, output_formats=[]))  # SB3 would make a temp folder
     return model
 
 
