@@ -789,7 +789,8 @@ def _run_matrix(
         for r in eps[s]["pooled"]:
             v = metric_value(r, key, reward)
             if v is not None and math.isfinite(float(v)):
-                out[labels.index(r["policy"]), j] = float(v) - (float(ref) if ref is not None else 0.0)
+                offset = float(ref) if ref is not None else 0.0
+                out[labels.index(r["policy"]), j] = float(v) - offset
     return out
 
 

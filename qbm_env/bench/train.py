@@ -75,10 +75,10 @@ def _build_env(config: QBMConfig) -> Any:
 
 
 def _model(config: QBMConfig, seed: int, n_envs: int, vec: str, settings: dict[str, Any]) -> Any:
+    from stable_baselines3.common.logger import Logger
+
     from agents.train import make_model
     from agents.vec import make_venv
-
-    from stable_baselines3.common.logger import Logger
 
     venv = make_venv([partial(_build_env, config)] * n_envs, vec, observed_masks=True)
     venv.seed(seed)
