@@ -473,3 +473,30 @@ def test_bench_train_subprocess_envs_need_the_wall_clock(capsys):
 
     assert qbm(["bench", "train", "--sizes", "6", "--vec", "subproc"]) == 2
     assert "clock='wall'" in capsys.readouterr().err
+
+
+def test_zoo_hyperparameters_are_qbm_trains_and_build_a_learner():
+    """agents.zoo (rl_zoo3's Python format) holds qbm train's defaults and builds MaskablePPO."""
+    import inspect
+
+    from sb3_contrib import MaskablePPO
+    from stable_baselines3.common.env_util import make_vec_env
+
+    import qbm_env  # noqa: F401  (registers QBM-v0, as --gym-packages qbm_env does)
+    from agents.networks import SlotPolicy
+    from agents.train import make_model
+    from agents.train import train as train_fn
+    from agents.zoo import hyperparams
+
+    entry = dict(hyperparams["QBM-v0"])
+    defaults = inspect.signature(make_model).parameters
+    for key in ("n_steps", "batch_size", "n_epochs", "learning_rate", "gamma", "ent_coef"):
+        assert entry[key] == defaults[key].default, key
+    assert entry.pop("n_envs") == inspect.signature(train_fn).parameters["n_envs"].default
+    entry.pop("n_timesteps"), entry.pop("normalize")
+    venv = make_vec_env("QBM-v0", n_envs=2, env_kwargs={"width": 6, "height": 6})
+    entry.update(n_steps=16, batch_size=16)
+    model = MaskablePPO(env=venv, seed=0, device="cpu", **entry)
+    assert isinstance(model.policy, SlotPolicy)
+    model.learn(32)
+    assert model.num_timesteps >= 32
