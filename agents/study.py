@@ -45,6 +45,7 @@ import numpy as np
 from agents.compare import COLUMNS, MEASURED, check_policy_spec, has_matplotlib, parse_seeds
 from qbm_env.config import QBMConfig, QBMConfigError
 from qbm_env.envs.rewards import REWARD_PRESETS, reward_weights
+from qbm_env.io import atomic_write
 
 #: Keys of the TOML file, per table (an unknown key is an error that lists these).
 STUDY_KEYS = ("evaluation", "training", "agents", "tasks")
@@ -370,7 +371,8 @@ def train_once(job: TrainJob, clock: Any = time.process_time) -> dict[str, Any]:
         "cpu_time": cpu,
         "steps_per_s": job.timesteps / wall if wall > 0 else math.nan,
     }
-    cost_file.write_text(json.dumps(cost, indent=2) + "\n")
+    with atomic_write(cost_file) as fh:
+        fh.write(json.dumps(cost, indent=2) + "\n")
     return cost
 
 
@@ -434,7 +436,8 @@ class EpisodeStore:
             text = path.read_text()
             complete = text[: text.rfind("\n") + 1]
             if len(complete) != len(text):
-                path.write_text(complete)
+                with atomic_write(path) as fh:  # the line an interruption cut short goes
+                    fh.write(complete)
             for n, line in enumerate(complete.splitlines(), 1):
                 try:
                     rec = json.loads(line)
@@ -643,9 +646,8 @@ class _Costs:
         self._save()
 
     def _save(self) -> None:
-        tmp = self.path.with_name(self.path.name + ".tmp")
-        tmp.write_text(json.dumps(self.data, indent=2) + "\n")
-        tmp.replace(self.path)
+        with atomic_write(self.path) as fh:
+            fh.write(json.dumps(self.data, indent=2) + "\n")
 
 
 # --------------------------------------------------------------------------- statistics
@@ -925,14 +927,15 @@ def write_report(
             f"D_f fitted over {fit}."
         )
         tables = markdown_tables(rows, task.references)
-        (folder / "table.md").write_text(header + "\n\n" + tables)
+        with atomic_write(folder / "table.md") as fh:
+            fh.write(header + "\n\n" + tables)
         if rows:
-            with open(folder / "table.csv", "w", newline="") as fh:
+            with atomic_write(folder / "table.csv") as fh:
                 writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
                 writer.writeheader()
                 writer.writerows(rows)
         curves = learning_curves(study, task, out)
-        with open(folder / "curves.csv", "w", newline="") as fh:
+        with atomic_write(folder / "curves.csv") as fh:
             lines = csv.writer(fh)
             lines.writerow(["run", "env_steps", "return"])
             for label, points in curves.items():
@@ -947,10 +950,10 @@ def write_report(
                 save_figure(shown, c, folder / "cracks.png")
                 report.append(f"![cracks]({task.name}/cracks.png)\n")
         summary["tasks"][task.name] = {"rows": rows, "D_f_fit": fit, "curves": curves}
-    (out / "report.md").write_text("\n".join(report) + "\n")
-    tmp = out / "summary.json.tmp"
-    tmp.write_text(json.dumps(_plain(summary), indent=1) + "\n")
-    tmp.replace(out / "summary.json")
+    with atomic_write(out / "report.md") as fh:
+        fh.write("\n".join(report) + "\n")
+    with atomic_write(out / "summary.json") as fh:
+        fh.write(json.dumps(_plain(summary), indent=1) + "\n")
     log(f"agents.study: wrote {out}/report.md, summary.json and the task folders")
     return summary
 

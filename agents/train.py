@@ -38,6 +38,7 @@ from agents.compare import (
     save_tables,
 )
 from qbm_env.config import QBMConfig
+from qbm_env.io import atomic_write
 
 ALGOS = ("maskable_ppo", "ppo")
 VEC_KINDS = ("dummy", "subproc")
@@ -279,7 +280,8 @@ def train(
         "net_arch": None if policy == "slots" else list(net_arch),
         "hidden": hidden if policy == "slots" else None,
     }
-    (run / "env_options.json").write_text(json.dumps(meta, indent=2))
+    with atomic_write(run / "env_options.json") as fh:
+        fh.write(json.dumps(meta, indent=2))
     return path
 
 

@@ -281,7 +281,15 @@ def test_the_whole_study_runs_small_and_resumes(tmp_path):
     drop = [x for x in lines if '"policy": "random"' in x and '"seed": 101' in x][0]
     rest = [x for x in lines if x != drop and '"policy": "ppo/s0"' not in x]
     episodes.write_text("\n".join(rest) + "\n" + drop[:40])
+    # links planted where the report writes are replaced, their targets left alone
+    target = tmp_path / "elsewhere.txt"
+    target.write_text("keep")
+    for name in ("report.md", "summary.json", "steps-8/table.md", "steps-8/curves.csv"):
+        (out / name).unlink()
+        (out / name).symlink_to(target)
     run_study(study, out, log=lambda text: None)
+    assert target.read_text() == "keep"
+    assert not any((out / n).is_symlink() for n in ("report.md", "summary.json"))
     again = episodes.read_text().splitlines()
     assert sorted((json.loads(x)["policy"], json.loads(x)["seed"]) for x in again) == keys
     assert (run / "env_options.json").is_file() and kept.stat().st_mtime_ns == stamp
