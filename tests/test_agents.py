@@ -476,15 +476,18 @@ def test_bench_train_subprocess_envs_need_the_wall_clock(capsys):
 
 
 def test_zoo_hyperparameters_are_qbm_trains_and_build_a_learner():
-    """agents.zoo (rl_zoo3's Python format) holds qbm train's defaults and builds MaskablePPO."""
+    """agents.zoo (rl_zoo3's Python format) holds qbm train --algo ppo's settings and builds PPO.
+
+    Built the way the zoo's train script does (it pops its own keys and makes the vector env
+    with ``env_kwargs``); the zoo itself is not a dependency.
+    """
     import inspect
 
-    from sb3_contrib import MaskablePPO
+    from stable_baselines3 import PPO
     from stable_baselines3.common.env_util import make_vec_env
 
     import qbm_env  # noqa: F401  (registers QBM-v0, as --gym-packages qbm_env does)
-    from agents.networks import SlotPolicy
-    from agents.train import make_model
+    from agents.train import env_options_for, make_model
     from agents.train import train as train_fn
     from agents.zoo import hyperparams
 
@@ -493,10 +496,13 @@ def test_zoo_hyperparameters_are_qbm_trains_and_build_a_learner():
     for key in ("n_steps", "batch_size", "n_epochs", "learning_rate", "gamma", "ent_coef"):
         assert entry[key] == defaults[key].default, key
     assert entry.pop("n_envs") == inspect.signature(train_fn).parameters["n_envs"].default
+    env_kwargs = entry.pop("env_kwargs")
+    assert {k: v for k, v in env_kwargs.items() if k not in ("width", "height")} == (
+        env_options_for("ppo", None, "regret", None, 8)
+    )
     entry.pop("n_timesteps"), entry.pop("normalize")
-    venv = make_vec_env("QBM-v0", n_envs=2, env_kwargs={"width": 6, "height": 6})
+    venv = make_vec_env("QBM-v0", n_envs=2, env_kwargs={**env_kwargs, "width": 6, "height": 6})
     entry.update(n_steps=16, batch_size=16)
-    model = MaskablePPO(env=venv, seed=0, device="cpu", **entry)
-    assert isinstance(model.policy, SlotPolicy)
+    model = PPO(env=venv, seed=0, device="cpu", **entry)
     model.learn(32)
     assert model.num_timesteps >= 32
