@@ -334,7 +334,14 @@ class Simulation:
                     best = int(kept[sub]) if sub >= 0 else -1
         if best is None:
             self.n_referred += 1
-            v_ext = refined_energy(self.lattice, c.ratio, self.solver.u_grip, ~self.broken, bonds)
+            v_ext = refined_energy(
+                self.lattice,
+                c.ratio,
+                self.solver.u_grip,
+                ~self.broken,
+                bonds,
+                correction=self.solver.referee_correction(),
+            )
             best = referee_choice(log_z, self._field, v_ext, c.unit_floor)
             v = v_ext.astype(np.float64)
             loaded = v_ext >= c.unit_floor

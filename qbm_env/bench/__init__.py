@@ -23,6 +23,7 @@ KINDS = {
     "measure": ("qbm_env.bench.measure", "CPU time of each crack measurement"),
     "env": ("qbm_env.bench.env", "env steps/s with the extremal policy against the bare core"),
     "fuzz": ("qbm_env.bench.fuzz", "exact solvers: same break sequences over the accepted range"),
+    "sizes": ("qbm_env.bench.sizes", "cost of one realization against the lattice size L"),
     "train": ("qbm_env.bench.train", "env, rollout and learn() steps/s of MaskablePPO"),
 }
 

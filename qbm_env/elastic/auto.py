@@ -22,6 +22,8 @@ the 2-core machine of the README (its "Dense cracks" table).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from qbm_env.config import QBMConfig
@@ -30,6 +32,9 @@ from qbm_env.elastic.direct import DirectSolver
 from qbm_env.elastic.green import FactorGreen
 from qbm_env.elastic.woodbury import ROUNDOFF_PIVOT, WoodburySolver
 from qbm_env.lattice import Lattice
+
+if TYPE_CHECKING:
+    from qbm_env.elastic.referee import Correction
 
 MAX_VARIABLES_PER_NODE = 1.5
 MAX_VARIABLES_PER_SQRT_NODE = 40.0
@@ -126,3 +131,6 @@ class AutoSolver(ElasticSolver):
 
     def energy_error(self) -> float:
         return self.active.energy_error()
+
+    def referee_correction(self) -> Correction | None:
+        return self.active.referee_correction()

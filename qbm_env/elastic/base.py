@@ -11,13 +11,16 @@ Linear elasticity makes the displacements proportional to ``strain`` and the ene
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 
 from qbm_env.config import QBMConfig
 from qbm_env.elastic.stiffness import bond_blocks, grip_displacement
 from qbm_env.lattice import Lattice
+
+if TYPE_CHECKING:
+    from qbm_env.elastic.referee import Correction
 
 # Bound on |sqrt(v) - sqrt(v_exact)| of every exact solver, in units of
 # sqrt(1 + beta/alpha) * max(W, H, 8)**2 (model units: v = V / (alpha strain^2)); measured
@@ -59,6 +62,16 @@ class ElasticSolver(ABC):
     @abstractmethod
     def unit_elastic_energy(self) -> float:
         """Total elastic energy over ``alpha strain^2``: ``1/2 sum_b v_b``."""
+
+    def referee_correction(self) -> Correction | None:
+        """A fast correction solve for the referee's refinement in the current state, or None.
+
+        ``correction(r, free)`` returns an approximate solution, in double precision, of the
+        current cracked stiffness (on the dofs ``free``) for the residual ``r``
+        (:func:`~qbm_env.elastic.referee.refined_energy`); None (the default) lets the
+        referee factorise the cracked lattice itself.
+        """
+        return None
 
     def bond_energy(self, bonds: np.ndarray) -> np.ndarray:
         """``V_b`` of the given bonds in the current equilibrium (0 for broken bonds)."""

@@ -164,6 +164,18 @@ class BlochSolver:
         out[:, :, 1 : W - 1] = x.reshape(k, 2 * N, W - 2, 2, 2)
         return out.reshape(k, self.height * W, 2, 2)
 
+    def solve(self, f: np.ndarray) -> np.ndarray:
+        """``K0^-1 f`` unrefined, ``f`` of shape (2 n_nodes,) (grip entries ignored).
+
+        Returns the displacement, shape (2 n_nodes,), zero on the grips.
+        """
+        N, n = self.n_cells, self.n_cell_dofs
+        cells = f[self.free_dofs].reshape(N, n).T[:, :, None]
+        x = self._solve_cells(np.ascontiguousarray(cells))
+        u = np.zeros(len(f))
+        u[self.free_dofs] = x[:, :, 0].T.reshape(-1)
+        return u
+
     def intact_displacement(self, u_grip: np.ndarray) -> np.ndarray:
         """The intact equilibrium ``u0`` (n_nodes, 2) for the grip displacement ``u_grip``.
 

@@ -40,6 +40,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from qbm_env.config import QBMConfig
+from qbm_env.elastic.bloch import BlochSolver
 from qbm_env.elastic.cache import cache_dir, entry_name, load_or_build
 from qbm_env.elastic.stiffness import stiffness_matrix
 from qbm_env.lattice import Lattice
@@ -266,13 +267,29 @@ class PeriodicGreen(Green):
     an odd source row mirrors both columns and flips the sign of the ``xy`` couplings.
     """
 
-    def __init__(self, lattice: Lattice, table: np.ndarray, stiffness: sp.csr_matrix) -> None:
+    def __init__(
+        self,
+        lattice: Lattice,
+        table: np.ndarray,
+        stiffness: sp.csr_matrix,
+        alpha: float = 1.0,
+        beta: float = 0.5,
+    ) -> None:
+        self.alpha, self.beta = float(alpha), float(beta)
+        self._bloch: BlochSolver | None = None
         self.width = lattice.width
         self.height = lattice.height
         self.n_nodes = lattice.n_nodes
         self.table = np.asarray(table)  # plain view: memmap indexing has extra overhead
         self._lattice = lattice
         self._K = stiffness
+
+    @property
+    def bloch(self) -> BlochSolver:
+        """A solver of ``K0`` for any right-hand side (made on first use; the referee's)."""
+        if self._bloch is None:
+            self._bloch = BlochSolver(self._lattice, self.alpha, self.beta)
+        return self._bloch
 
     def pairs(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:
         src, tgt, odd = _row0_image(self.width, self.height, p, q)
@@ -316,8 +333,12 @@ class ColumnGreen(Green):
     ``COLUMN_STORE_MAX_BYTES``; a run never evicts its own columns.
     """
 
-    def _init_store(self, lattice: Lattice, free_node: np.ndarray) -> None:
+    def _init_store(
+        self, lattice: Lattice, free_node: np.ndarray, column_nodes: int | None = None
+    ) -> None:
         self.n_nodes = lattice.n_nodes
+        # nodes held per response (a subclass may keep only part of each, by symmetry)
+        self._column_nodes = lattice.n_nodes if column_nodes is None else column_nodes
         self._lattice = lattice
         self._free_node = free_node
         self._lock = threading.Lock()
@@ -332,12 +353,12 @@ class ColumnGreen(Green):
         # slot 0 is the zero response (grip sources, and loose pieces of a cracked lattice)
         self._slot = np.full(self.n_nodes, -1, dtype=np.int64)
         self._slot[~self._free_node] = 0
-        self._cols = np.zeros((16, self.n_nodes, 2, 2))
+        self._cols = np.zeros((16, self._column_nodes, 2, 2))
         self._n_slots = 1
 
     def start_realization(self) -> None:
         with self._lock:
-            if self._n_slots * 32 * self.n_nodes > COLUMN_STORE_MAX_BYTES:
+            if self._n_slots * 32 * self._column_nodes > COLUMN_STORE_MAX_BYTES:
                 self._reset()
 
     def _ensure(self, q: np.ndarray) -> None:
@@ -348,7 +369,7 @@ class ColumnGreen(Green):
         stop = start + len(need)
         if stop > len(self._cols):
             # grow by half: at 1024x1024 a response is 32 MiB, so doubling would overshoot
-            grown = np.zeros((max(stop, len(self._cols) * 3 // 2), self.n_nodes, 2, 2))
+            grown = np.zeros((max(stop, len(self._cols) * 3 // 2), self._column_nodes, 2, 2))
             grown[:start] = self._cols[:start]
             self._cols = grown
         self._solve_sources(need, self._cols[start:stop])
@@ -441,29 +462,34 @@ class LazyPeriodicGreen(ColumnGreen):
     the response to the row-0 source in column ``c`` (node ``c``) is solved the first time a
     node mapped onto it is asked for, by a Fourier transform along the period and banded
     solves across the width (:class:`~qbm_env.elastic.bloch.BlochSolver`: no factorisation
-    of the 2-D lattice), and kept in :class:`ColumnGreen`'s store. For lattices whose full
-    table exceeds ``TABLE_MAX_BYTES``.
+    of the 2-D lattice), and kept in :class:`ColumnGreen`'s store. The mirror ``r -> -r``
+    (mod ``H``) fixes row 0 and maps ``(u_x, u_y)`` to ``(u_x, -u_y)``, so only the rows
+    ``0 .. H/2`` of each response are kept (half the memory: 16 MiB a response at
+    1024x1024); a target in row ``r > H/2`` is read from row ``H - r`` with its ``xy``
+    couplings negated. For lattices whose full table exceeds ``TABLE_MAX_BYTES``.
     """
 
     def __init__(self, lattice: Lattice, alpha: float, beta: float) -> None:
-        from qbm_env.elastic.bloch import BlochSolver
-
         self.bloch = BlochSolver(lattice, alpha, beta)  # checks periodic, even height
         self.alpha, self.beta = float(alpha), float(beta)
         self.width = lattice.width
         self.height = lattice.height
-        self._init_store(lattice, lattice.grip == 0)
+        self._init_store(lattice, lattice.grip == 0, (lattice.height // 2 + 1) * lattice.width)
 
     def _solve_sources(self, nodes: np.ndarray, out: np.ndarray) -> None:
         # only row-0 sources reach the store (pairs, from_source and prepare map onto them)
+        kept = self._column_nodes
         with single_threaded_blas():
             for lo in range(0, len(nodes), _BLOCH_CHUNK):
                 chunk = nodes[lo : lo + _BLOCH_CHUNK]
-                out[lo : lo + len(chunk)] = self.bloch.row0_responses(chunk % self.width)
+                out[lo : lo + len(chunk)] = self.bloch.row0_responses(chunk % self.width)[:, :kept]
 
     def pairs(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:
         src, tgt, odd = _row0_image(self.width, self.height, p, q)
-        return _flip_xy(super().pairs(tgt, src), odd)
+        row, col = np.divmod(tgt, self.width)
+        mirrored = row > self.height // 2
+        row = np.where(mirrored, self.height - row, row)
+        return _flip_xy(super().pairs(row * self.width + col, src), odd ^ mirrored)
 
     def from_source(self, p: np.ndarray, q: int) -> np.ndarray:
         return self.pairs(p, np.full(len(p), q, dtype=np.int64))
@@ -483,8 +509,6 @@ def build_periodic_table(lattice: Lattice, alpha: float, beta: float, out: np.nd
     Solved by :class:`~qbm_env.elastic.bloch.BlochSolver` (a Fourier transform along the
     period, banded solves across the width, one step of iterative refinement).
     """
-    from qbm_env.elastic.bloch import BlochSolver
-
     bloch = BlochSolver(lattice, alpha, beta)
     W = lattice.width
     out[...] = 0.0
@@ -568,7 +592,7 @@ def green_for(lattice: Lattice, config: QBMConfig) -> Green:
                 lambda out: build_periodic_table(lattice, config.alpha, config.beta, out),
             )
             K = _free_stiffness(lattice, config.alpha, config.beta)[0]
-            green = PeriodicGreen(lattice, table, K)
+            green = PeriodicGreen(lattice, table, K, config.alpha, config.beta)
             LAST_BUILD.update(seconds=time.perf_counter() - t0, built=float(built))
         else:
             lazy = lattice.boundary == "periodic"

@@ -16,9 +16,20 @@ displacements in extended precision. With ``beta = 0`` the stiffness has floppy 
 Tikhonov, as in :mod:`qbm_env.elastic.direct`), whose iterates stay in the range of ``K``
 and converge to the minimum-norm solution; mechanisms stretch no intact bond, so the
 energies are those of every minimiser.
+
+The correction solve only has to contract the error, so a solver may offer its own (the
+Woodbury update on a periodic lattice does: two Bloch solves of the whole lattice and its
+Cholesky factor, instead of a sparse factorisation that takes tens of seconds at 512x512).
+It is accepted only when the refinement reaches a residual below ``CONVERGED`` of the
+force, out of reach of double precision; otherwise the factorisation is made after all.
+The system refined is the same either way (the stiffness of the intact bonds, in extended
+precision), so the converged energies agree to extended precision (observed: 1e-18 of the
+largest), far below any difference of keys that double precision left undecided.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import numpy as np
 import scipy.sparse as sp
@@ -32,6 +43,11 @@ EXTENDED = np.longdouble
 _MAX_PASSES = 200
 # beta = 0: Tikhonov shift of the correction solves (model units; only the rate depends on it)
 _SHIFT = 1e-10
+# A fast correction (the solver's own update) is accepted when the refined residual is below
+# this fraction of the force: out of reach of double precision (whose residuals stop near
+# 1e-16 of it), so only a refinement that has converged in extended precision passes
+CONVERGED = 1e-17
+Correction = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
 def extended_blocks(lattice: Lattice, ratio: float) -> np.ndarray:
@@ -42,7 +58,12 @@ def extended_blocks(lattice: Lattice, ratio: float) -> np.ndarray:
 
 
 def refined_energy(
-    lattice: Lattice, ratio: float, u_grip: np.ndarray, intact: np.ndarray, bonds: np.ndarray
+    lattice: Lattice,
+    ratio: float,
+    u_grip: np.ndarray,
+    intact: np.ndarray,
+    bonds: np.ndarray,
+    correction: Correction | None = None,
 ) -> np.ndarray:
     """Energies ``v`` (model units) of ``bonds`` in the equilibrium of the ``intact`` bonds.
 
@@ -57,13 +78,20 @@ def refined_energy(
         Bool mask of the intact bonds.
     bonds : numpy.ndarray
         The bonds asked for.
+    correction : callable, optional
+        ``correction(r, free) -> x``: an approximate double-precision solve of the cracked
+        stiffness for a residual ``r`` on the dofs ``free`` (the fast solver's own
+        low-rank update, :meth:`~qbm_env.elastic.base.ElasticSolver.referee_correction`),
+        used for the refinement instead of a sparse factorisation. It is accepted only if
+        the refinement converges to ``CONVERGED`` of the force; otherwise the factorisation
+        is used after all.
 
     Returns
     -------
     numpy.ndarray
         ``v`` in extended precision (``numpy.longdouble``), 0 on broken bonds.
     """
-    u = _refined_displacement(lattice, ratio, u_grip, intact)
+    u = _refined_displacement(lattice, ratio, u_grip, intact, correction)
     bonds = np.asarray(bonds, dtype=np.int64)
     d = u[lattice.bonds[bonds, 0]] - u[lattice.bonds[bonds, 1]]
     r = lattice.unit[bonds].astype(EXTENDED)
@@ -74,8 +102,29 @@ def refined_energy(
     return v
 
 
+def _refine(
+    f: np.ndarray, Kff: sp.csr_matrix, solve: Callable[[np.ndarray], np.ndarray]
+) -> tuple[np.ndarray, float]:
+    """Mixed-precision refinement until the residual stops falling: ``(x, max |f - K x|)``."""
+    x = np.zeros(len(f), dtype=EXTENDED)
+    r = f.copy()
+    norm = np.inf
+    for _ in range(_MAX_PASSES):
+        x_new = x + solve(r.astype(np.float64)).astype(EXTENDED)
+        r_new = f - Kff @ x_new
+        norm_new = float(np.abs(r_new).max())
+        if not norm_new < norm:
+            break
+        x, r, norm = x_new, r_new, norm_new
+    return x, norm
+
+
 def _refined_displacement(
-    lattice: Lattice, ratio: float, u_grip: np.ndarray, intact: np.ndarray
+    lattice: Lattice,
+    ratio: float,
+    u_grip: np.ndarray,
+    intact: np.ndarray,
+    correction: Correction | None = None,
 ) -> np.ndarray:
     blocks = extended_blocks(lattice, ratio)
     K = stiffness_matrix(lattice, blocks, intact)
@@ -87,21 +136,19 @@ def _refined_displacement(
         return u.reshape(-1, 2)
     f = -(K @ u)[free]
     Kff = K[free][:, free].tocsr()
-    K64 = Kff.astype(np.float64).tocsc()
-    if ratio > 0:
-        lu = spla.splu(K64, permc_spec="MMD_AT_PLUS_A")
-    else:
-        shift = _SHIFT * sp.identity(K64.shape[0], format="csc")
-        lu = spla.splu(K64 + shift, permc_spec="MMD_AT_PLUS_A")
-    x = np.zeros(len(free), dtype=EXTENDED)
-    r = f.copy()
-    norm = np.inf
-    for _ in range(_MAX_PASSES):
-        x_new = x + lu.solve(r.astype(np.float64)).astype(EXTENDED)
-        r_new = f - Kff @ x_new
-        norm_new = float(np.abs(r_new).max())
-        if not norm_new < norm:
-            break
-        x, r, norm = x_new, r_new, norm_new
+    x: np.ndarray | None = None
+    if correction is not None:
+        x, norm = _refine(f, Kff, lambda r: correction(r, free))
+        scale = float(np.abs(f).max())
+        if not norm <= CONVERGED * scale:
+            x = None  # the fast correction did not reach extended precision
+    if x is None:
+        K64 = Kff.astype(np.float64).tocsc()
+        if ratio > 0:
+            lu = spla.splu(K64, permc_spec="MMD_AT_PLUS_A")
+        else:
+            shift = _SHIFT * sp.identity(K64.shape[0], format="csc")
+            lu = spla.splu(K64 + shift, permc_spec="MMD_AT_PLUS_A")
+        x, _ = _refine(f, Kff, lu.solve)
     u[free] = x
     return u.reshape(-1, 2)

@@ -42,15 +42,18 @@ cracked reference) is :mod:`qbm_env.elastic.green`.
 
 from __future__ import annotations
 
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
-import scipy.linalg.blas as blas
 
 from qbm_env.config import QBMConfig
 from qbm_env.elastic.base import ElasticSolver
+from qbm_env.elastic.capacitance import BlockCholesky
 from qbm_env.elastic.green import Green, green_for, single_threaded_blas
 from qbm_env.lattice import Lattice
+
+if TYPE_CHECKING:
+    from qbm_env.elastic.referee import Correction
 
 PIVOT_TOL = 1e-11
 # Dropped pivots above this (relative) are not plainly round-off: the solver then cannot
@@ -108,7 +111,7 @@ class WoodburySolver(ElasticSolver):
         self._var_d0 = np.zeros(cap)
         self._m = 0
         self._P = np.zeros((128, cap))
-        self._L = np.zeros(cap * (cap + 1) // 2)  # packed rows of the Cholesky factor
+        self._chol = BlockCholesky()  # the Cholesky factor of M on the kept variables
         self._y = np.zeros(cap)
         self._w: np.ndarray | None = np.zeros(0)
         self._U: np.ndarray | None = None
@@ -127,11 +130,13 @@ class WoodburySolver(ElasticSolver):
         nodes = self._nodes[:T]
         # displacements of the tracked nodes under unit forces on i and j: (T, 2, 2)
         gdiff = self.green.from_source(nodes, i) - self.green.from_source(nodes, j)
-        ri, rj = self._row[i], self._row[j]
-        for k in range(self.n_comp):
-            e = self._comp_vec[bond, k]
-            col = gdiff @ e  # (T, 2): displacement field of the new variable
-            self._add_variable(i, j, e, self._d0[bond, k], self._compliance[k], col, ri, rj)
+        e = self._comp_vec[bond, : self.n_comp]  # (n_comp, 2)
+        # displacement fields of the new variables at the tracked nodes: (n_comp, T, 2)
+        cols = np.einsum("tab,kb->kta", gdiff, e)
+        # one BLAS thread: threaded level-2 BLAS on a busy 2-core machine is several times
+        # slower at these sizes (measured)
+        with single_threaded_blas():
+            self._add_variables(i, j, e, self._d0[bond, : self.n_comp], cols)
         self._w = None
         self._U = None
 
@@ -166,6 +171,40 @@ class WoodburySolver(ElasticSolver):
             return UNBOUNDED_ERROR
         return super().energy_error()
 
+    def referee_correction(self) -> Correction | None:
+        """``K_c^-1 r = G r + G B^T M^-1 B G r`` (this update), on a periodic intact reference.
+
+        ``G`` is applied to any right-hand side by Bloch modes
+        (:class:`~qbm_env.elastic.bloch.BlochSolver`, two solves of the whole lattice), ``M^-1``
+        by the Cholesky factor held: about the cost of two row-0 responses, against a sparse
+        factorisation of the cracked lattice. Residuals on the nodes attached to a grip lie
+        in the range of the cracked stiffness, so ``M w = B G r`` is consistent, and the kept
+        variables solve it even where pivots were dropped. None on a cracked or free-boundary
+        reference.
+        """
+        bloch = getattr(self.green, "bloch", None)
+        if bloch is None or self.green.intact is not None:
+            return None
+        m = self._m
+        chol = self._chol
+        vi, vj, e = self._var_i[:m].copy(), self._var_j[:m].copy(), self._var_e[:m].copy()
+        n_dofs = 2 * self.lattice.n_nodes
+
+        def correction(r: np.ndarray, free: np.ndarray) -> np.ndarray:
+            f = np.zeros(n_dofs)
+            f[free] = r
+            u = bloch.solve(f).reshape(-1, 2)
+            if m:
+                b = np.einsum("vk,vk->v", u[vi] - u[vj], e)
+                z = chol.solve_upper(chol.solve_lower(b, m), m)
+                force = np.zeros((n_dofs // 2, 2))
+                np.add.at(force, vi, e * z[:, None])
+                np.add.at(force, vj, -e * z[:, None])
+                u += bloch.solve(force.ravel()).reshape(-1, 2)
+            return u.ravel()[free]
+
+        return correction
+
     # ---------------------------------------------------------------- internals
     @property
     def n_variables(self) -> int:
@@ -176,7 +215,8 @@ class WoodburySolver(ElasticSolver):
         if self._w is None:
             m = self._m
             if m:
-                self._w = blas.dtpsv(m, self._L[: m * (m + 1) // 2], self._y[:m], trans=0)
+                with single_threaded_blas():
+                    self._w = self._chol.solve_upper(self._y[:m])
             else:
                 self._w = np.zeros(0)
         return self._w
@@ -194,50 +234,58 @@ class WoodburySolver(ElasticSolver):
             self._U = U
         return self._U
 
-    def _add_variable(
-        self,
-        i: int,
-        j: int,
-        e: np.ndarray,
-        d0: float,
-        compliance: float,
-        col: np.ndarray,
-        ri: int,
-        rj: int,
+    def _add_variables(
+        self, i: int, j: int, e: np.ndarray, d0: np.ndarray, cols: np.ndarray
     ) -> None:
+        """Border the factor by the components of one broken bond (one pass over it).
+
+        ``e`` (k, 2) are their directions, ``d0`` (k,) their intact deformations, ``cols``
+        (k, T, 2) their displacement fields at the tracked nodes. The same rows as adding
+        them one at a time: each new row against the kept variables is ``L^-1 (-h)``, and
+        the second component's row gets its coupling to the first if that one is kept.
+        """
         m = self._m
-        # column of H = B G B^T for the new variable against the kept ones, and its diagonal
-        dc = col[self._var_ri[:m]] - col[self._var_rj[:m]]
-        h = np.einsum("vk,vk->v", dc, self._var_e[:m])
-        gamma = compliance - float((col[ri] - col[rj]) @ e)
-        # M = S^-1 - H: off-diagonal -h, diagonal gamma; bordered Cholesky row l, pivot
-        if m:
-            row = blas.dtpsv(m, self._L[: m * (m + 1) // 2], -h, trans=1)
-            piv2 = gamma - float(row @ row)
-        else:
-            row = np.zeros(0)
-            piv2 = gamma
-        rel = piv2 / compliance
-        if rel <= self._pivot_tol:
-            # M is PSD: a zero Schur pivot makes this variable dependent on the kept ones
-            # in every future row as well, so it is dropped for good (w component 0).
-            self.n_dropped += 1
-            self.max_dropped_pivot = max(self.max_dropped_pivot, rel)
-            return
-        self.min_kept_pivot = min(self.min_kept_pivot, rel)
-        piv = np.sqrt(piv2)
-        self._reserve_vars(m + 1)
-        start = m * (m + 1) // 2
-        self._L[start : start + m] = row
-        self._L[start + m] = piv
-        self._y[m] = (d0 - float(row @ self._y[:m])) / piv
-        T = self._n_tracked
-        self._P[: 2 * T, m] = col.ravel()
-        self._var_i[m], self._var_j[m] = i, j
-        self._var_ri[m], self._var_rj[m] = ri, rj
-        self._var_e[m] = e
-        self._var_d0[m] = d0
-        self._m = m + 1
+        ri, rj = int(self._row[i]), int(self._row[j])
+        k = len(e)
+        # columns of H = B G B^T of the new variables against the kept ones, (m, k)
+        ri_kept, rj_kept = self._var_ri[:m], self._var_rj[:m]
+        h = np.stack(
+            [np.einsum("vk,vk->v", c[ri_kept] - c[rj_kept], self._var_e[:m]) for c in cols],
+            axis=1,
+        )
+        x = self._chol.solve_lower(-h) if m else np.zeros((0, k))
+        # couplings among the new components: hh[a, b] = e_a . (col_b[i] - col_b[j])
+        hh = np.einsum("ka,la->kl", e, cols[:, ri] - cols[:, rj])
+        first: tuple[int, float] | None = None  # the first component, if kept: (a, pivot)
+        for a in range(k):
+            compliance = float(self._compliance[a])
+            row = x[:, a]
+            if first is not None:
+                b, piv_b = first
+                # its coupling to the first component, bordered in just before it
+                row = np.append(row, (-float(hh[b, a]) - float(row @ x[:, b])) / piv_b)
+            piv2 = compliance - float(hh[a, a]) - float(row @ row)
+            rel = piv2 / compliance
+            if rel <= self._pivot_tol:
+                # M is PSD: a zero Schur pivot makes this variable dependent on the kept ones
+                # in every future row as well, so it is dropped for good (w component 0).
+                self.n_dropped += 1
+                self.max_dropped_pivot = max(self.max_dropped_pivot, rel)
+                continue
+            self.min_kept_pivot = min(self.min_kept_pivot, rel)
+            piv = float(np.sqrt(piv2))
+            self._reserve_vars(self._m + 1)
+            n = self._m
+            self._chol.append(row, piv)
+            self._y[n] = (float(d0[a]) - float(row @ self._y[:n])) / piv
+            T = self._n_tracked
+            self._P[: 2 * T, n] = cols[a].ravel()
+            self._var_i[n], self._var_j[n] = i, j
+            self._var_ri[n], self._var_rj[n] = ri, rj
+            self._var_e[n] = e[a]
+            self._var_d0[n] = d0[a]
+            self._m = n + 1
+            first = (a, piv)
 
     def _track(self, nodes: np.ndarray) -> None:
         """Add rows of ``P`` for nodes not tracked yet."""
@@ -281,10 +329,6 @@ class WoodburySolver(ElasticSolver):
         e = np.zeros((new_cap, 2))
         e[:cap] = self._var_e
         self._var_e = e
-        used = self._m * (self._m + 1) // 2
-        L = np.zeros(new_cap * (new_cap + 1) // 2)
-        L[:used] = self._L[:used]
-        self._L = L
         # copy only the filled block: the rest of a fresh np.zeros is never touched
         rows = 2 * self._n_tracked
         P = np.zeros((self._P.shape[0], new_cap))

@@ -1,0 +1,85 @@
+"""The Cholesky factor of the capacitance matrix, grown by bordering, stored in row blocks.
+
+``M = L L^T`` (symmetric positive definite on the kept variables, see
+:mod:`qbm_env.elastic.woodbury`). Rows of ``L`` are stored in blocks of ``BLOCK`` rows: block
+``k`` is a dense ``BLOCK x (k + 1) BLOCK`` array whose row ``r`` holds row ``k BLOCK + r`` of
+``L`` (zero right of the diagonal), so the factor takes about ``m^2 / 2`` doubles, as a
+packed one. A triangular solve is a loop over the blocks: a matrix product with the part
+left of the diagonal block (one BLAS call on a contiguous array) and a small triangular
+solve. Several right-hand sides are solved in one pass over the factor, so bordering by
+both components of a broken bond reads the factor once, not once per component.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg.blas as blas
+
+BLOCK = 256
+
+
+class BlockCholesky:
+    """A lower-triangular factor ``L`` (n x n) that grows one row at a time.
+
+    Besides the row blocks, each diagonal block is kept as a Fortran-ordered ``BLOCK x
+    BLOCK`` array, the identity where no row is filled yet, so that BLAS solves it in place
+    with a right-hand side padded by zeros to ``BLOCK`` rows (the padded rows solve to 0).
+    """
+
+    def __init__(self) -> None:
+        self.n = 0
+        self._blocks: list[np.ndarray] = []
+        self._diag: list[np.ndarray] = []
+
+    def _solve_diagonal(self, k: int, rhs: np.ndarray, trans: int) -> np.ndarray:
+        """``D_k^-1 rhs`` (``trans=1``: ``D_k^-T rhs``) for ``rhs`` of (h,) or (h, r)."""
+        h = len(rhs)
+        pad = np.zeros((BLOCK, *rhs.shape[1:]))
+        pad[:h] = rhs
+        if pad.ndim == 1:
+            return blas.dtrsv(self._diag[k], pad, lower=1, trans=trans, overwrite_x=1)[:h]
+        return blas.dtrsm(1.0, self._diag[k], pad, lower=1, trans_a=trans, overwrite_b=1)[:h]
+
+    def solve_lower(self, b: np.ndarray, n: int | None = None) -> np.ndarray:
+        """``L^-1 b`` for ``b`` of shape (n,) or (n, r); ``n``: the leading rows only."""
+        n = self.n if n is None else n
+        x = np.array(b, dtype=float)
+        for k in range(-(-n // BLOCK)):
+            lo = k * BLOCK
+            h = min(BLOCK, n - lo)
+            rhs = x[lo : lo + h]
+            if lo:
+                rhs -= self._blocks[k][:h, :lo] @ x[:lo]
+            x[lo : lo + h] = self._solve_diagonal(k, rhs, 0)
+        return x
+
+    def solve_upper(self, y: np.ndarray, n: int | None = None) -> np.ndarray:
+        """``L^-T y`` for ``y`` of shape (n,) or (n, r); ``n``: the leading rows only."""
+        n = self.n if n is None else n
+        w = np.array(y, dtype=float)
+        for k in range(-(-n // BLOCK) - 1, -1, -1):
+            lo = k * BLOCK
+            h = min(BLOCK, n - lo)
+            w[lo : lo + h] = self._solve_diagonal(k, w[lo : lo + h], 1)
+            if lo:
+                w[:lo] -= self._blocks[k][:h, :lo].T @ w[lo : lo + h]
+        return w
+
+    def append(self, row: np.ndarray, pivot: float) -> None:
+        """Border ``L`` by the row ``[row, pivot]`` (``row`` of length n)."""
+        n = self.n
+        k, r = divmod(n, BLOCK)
+        if k == len(self._blocks):
+            self._blocks.append(np.zeros((BLOCK, (k + 1) * BLOCK)))
+            self._diag.append(np.asfortranarray(np.eye(BLOCK)))
+        blk = self._blocks[k]
+        blk[r, :n] = row
+        blk[r, n] = pivot
+        lo = k * BLOCK
+        self._diag[k][r, : r + 1] = blk[r, lo : n + 1]
+        self.n = n + 1
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes held by the blocks."""
+        return sum(b.nbytes for b in self._blocks) + sum(d.nbytes for d in self._diag)

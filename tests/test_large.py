@@ -1,0 +1,138 @@
+"""The large-lattice paths: Bloch-mode Green's functions, the blocked capacitance factor and
+the referee's fast correction, each against the plain path on small lattices."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.linalg as sla
+
+from qbm_env.config import QBMConfig
+from qbm_env.dynamics import Simulation
+from qbm_env.elastic import capacitance, referee
+from qbm_env.elastic import green as gr
+from qbm_env.elastic.bloch import BlochSolver
+from qbm_env.elastic.direct import DirectSolver
+from qbm_env.elastic.woodbury import WoodburySolver
+from qbm_env.lattice import build_lattice
+
+
+@pytest.mark.parametrize(
+    ("width", "height", "beta"),
+    [(5, 2, 0.5), (6, 4, 0.0), (8, 6, 0.5), (7, 8, 5.0), (9, 10, 1e-3), (12, 12, 50.0)],
+)
+def test_bloch_responses_equal_the_factorisation(width, height, beta):
+    """Row-0 responses and the intact equilibrium from Bloch modes, against SuperLU."""
+    lat = build_lattice(width, height, "periodic")
+    bloch = BlochSolver(lat, 1.0, beta)
+    factor = gr.FactorGreen(lat, 1.0, beta)
+    columns = np.arange(1, width - 1)
+    ref = np.stack([factor.from_source(np.arange(lat.n_nodes), int(c)) for c in columns])
+    out = bloch.row0_responses(columns)
+    np.testing.assert_allclose(out, ref, rtol=0, atol=1e-14 * np.abs(ref).max())
+    for grips in ("rigid", "affine"):
+        cfg = QBMConfig(width=width, height=height, beta=beta, grips=grips)
+        u_grip = WoodburySolver(lat, cfg, green=factor).u_grip
+        np.testing.assert_allclose(
+            bloch.intact_displacement(u_grip), factor.intact_displacement(u_grip), atol=1e-14
+        )
+    # any right-hand side (the referee's correction): K0 (K0^-1 f) = f
+    f = np.random.default_rng(0).standard_normal(2 * lat.n_nodes)
+    f[np.repeat(lat.grip != 0, 2)] = 0.0
+    u = bloch.solve(f)
+    assert np.all(u[np.repeat(lat.grip != 0, 2)] == 0)
+    K, free = gr._free_stiffness(lat, 1.0, beta)
+    np.testing.assert_allclose((K @ u)[free], f[free], atol=1e-12 * np.abs(f).max())
+    with pytest.raises(ValueError, match="periodic"):
+        BlochSolver(build_lattice(width, height, "free"), 1.0, beta)
+
+
+def test_block_cholesky_solves_across_blocks(monkeypatch):
+    """Triangular solves with the blocked factor equal dense ones, on every block layout."""
+    monkeypatch.setattr(capacitance, "BLOCK", 3)
+    rng = np.random.default_rng(1)
+    n = 11
+    A = rng.standard_normal((n, n))
+    L = np.linalg.cholesky(A @ A.T + n * np.eye(n))
+    chol = capacitance.BlockCholesky()
+    for r in range(n):
+        chol.append(L[r, :r], L[r, r])
+    b = rng.standard_normal((n, 2))
+    np.testing.assert_allclose(chol.solve_lower(b), sla.solve_triangular(L, b, lower=True))
+    np.testing.assert_allclose(
+        chol.solve_upper(b[:, 0]), sla.solve_triangular(L.T, b[:, 0], lower=False)
+    )
+    # a leading part of the factor
+    np.testing.assert_allclose(
+        chol.solve_lower(b[:7], 7), sla.solve_triangular(L[:7, :7], b[:7], lower=True)
+    )
+
+
+@pytest.mark.parametrize(
+    ("boundary", "beta", "eta", "seed"),
+    [("periodic", 0.5, 1.0, 0), ("periodic", 0.0, 0.5, 1), ("free", 5.0, 1.0, 2)],
+)
+def test_small_blocks_same_break_sequence_as_direct(monkeypatch, boundary, beta, eta, seed):
+    """Woodbury with a capacitance factor of many tiny blocks (and dropped pivots, beta = 0)
+    breaks the direct solver's bonds, bond for bond."""
+    monkeypatch.setattr(capacitance, "BLOCK", 5)
+    cfg = QBMConfig(width=14, height=12, boundary=boundary, beta=beta, eta=eta)
+    fast = Simulation(cfg.replace(solver="woodbury"), seed=seed).run()
+    ref = Simulation(cfg.replace(solver="direct"), seed=seed).run()
+    assert fast.order == ref.order
+
+
+@pytest.mark.parametrize("beta", [0.5, 0.0])
+def test_referee_correction_equals_the_factorisation(monkeypatch, beta):
+    """The referee refined with the Woodbury update gives the factorised referee's energies,
+    on a crack with a piece cut loose (and mechanisms, beta = 0), without factorising."""
+    lat = build_lattice(12, 10, "periodic")
+    cfg = QBMConfig(width=12, height=10, beta=beta)
+    solver = WoodburySolver(lat, cfg)
+    node = 4 * 12 + 5
+    around = lat.node_bonds.indices[lat.node_bonds.indptr[node] : lat.node_bonds.indptr[node + 1]]
+    order = np.concatenate([[lat.seed_bond], around, np.arange(40, 60)])
+    broken = np.zeros(lat.n_bonds, dtype=bool)
+    for b in order:
+        if lat.breakable[b] and not broken[b]:
+            solver.on_break(int(b))
+            broken[b] = True
+    bonds = np.arange(lat.n_bonds)
+    want = referee.refined_energy(lat, cfg.ratio, solver.u_grip, ~broken, bonds)
+    correction = solver.referee_correction()
+    assert correction is not None
+
+    def no_factorisation(*args, **kwargs):
+        raise AssertionError("the referee factorised although the correction converged")
+
+    monkeypatch.setattr(referee.spla, "splu", no_factorisation)
+    got = referee.refined_energy(lat, cfg.ratio, solver.u_grip, ~broken, bonds, correction)
+    assert np.abs(got - want).max() <= 1e-17 * want.max()
+    assert np.all(got[lat.bonds[:, 0] == node] == 0)
+
+
+def test_referee_falls_back_when_the_correction_does_not_converge():
+    """A correction that does not reach extended precision is not trusted."""
+    lat = build_lattice(8, 6, "periodic")
+    cfg = QBMConfig(width=8, height=6)
+    solver = DirectSolver(lat, cfg)
+    intact = np.ones(lat.n_bonds, dtype=bool)
+    intact[lat.seed_bond] = False
+    bonds = np.arange(lat.n_bonds)
+    want = referee.refined_energy(lat, cfg.ratio, solver.u_grip, intact, bonds)
+    poor = referee.refined_energy(
+        lat, cfg.ratio, solver.u_grip, intact, bonds, lambda r, free: 0.5 * r
+    )
+    np.testing.assert_array_equal(poor, want)
+
+
+def test_fast_referee_in_the_dynamics_same_choices_as_direct(monkeypatch):
+    """With an error bound so loose that most states are referred, the Woodbury solver's
+    referee (fast correction) and the direct solver's make the same choices."""
+    for cls in (WoodburySolver, DirectSolver):
+        monkeypatch.setattr(cls, "energy_error", lambda self: 1e-2)
+    cfg = QBMConfig(width=12, height=12)
+    fast = Simulation(cfg.replace(solver="woodbury"), seed=5).run()
+    ref = Simulation(cfg.replace(solver="direct"), seed=5).run()
+    assert fast.order == ref.order
+    assert fast.n_referred == ref.n_referred > 10
