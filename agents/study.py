@@ -56,6 +56,11 @@ TASK_KEYS = ("name", "reward", "references", "timesteps", "model", "baselines", 
 #: Arguments of ``agents.train.train`` that the study sets itself (the rest a config may set).
 _SET_BY_STUDY = ("config", "run_dir", "algo", "observation", "timesteps", "seed", "reward")
 EXTREMAL = "extremal"
+#: The block of the docs page that ``--docs`` fills with the report.
+DOCS_PAGE = "rl-study.md"
+DOCS_IMG = "rl-study"
+START_MARK = "<!-- rl-study-report:start -->"
+END_MARK = "<!-- rl-study-report:end -->"
 _BOX_DETAIL = ("D_f_sizes", "D_f_counts")
 
 
@@ -958,6 +963,37 @@ def write_report(
     return summary
 
 
+def write_docs(out: Path, docs: Path) -> list[Path]:
+    """Copy the report into the marked block of ``docs/rl-study.md``, its figures beside it.
+
+    The report's headings move one level down (the page has its own title), its figure links
+    point to ``docs/rl-study/TASK-NAME.png``. Raises ``ValueError`` if the page has no
+    :data:`START_MARK` ... :data:`END_MARK` block or there is no report yet.
+    """
+    import re
+    import shutil
+
+    report = out / "report.md"
+    if not report.is_file():
+        raise ValueError(f"{report} does not exist: run the report stage first")
+    page = docs / DOCS_PAGE
+    old = page.read_text()
+    start, end = old.find(START_MARK), old.find(END_MARK)
+    if start < 0 or end < start:
+        raise ValueError(f"{page} has no {START_MARK} ... {END_MARK} block to fill")
+    body = report.read_text().split("\n", 2)[2]  # without the report's own title
+    figures = re.findall(r"\]\(([^)/]+)/([^)/]+\.png)\)", body)
+    body = re.sub(r"\]\(([^)/]+)/([^)/]+\.png)\)", rf"]({DOCS_IMG}/\1-\2)", body)
+    body = re.sub(r"^## ", "### ", body, flags=re.M)
+    (docs / DOCS_IMG).mkdir(exist_ok=True)
+    copies = []
+    for task, name in figures:
+        copies.append(Path(shutil.copy(out / task / name, docs / DOCS_IMG / f"{task}-{name}")))
+    with atomic_write(page) as fh:
+        fh.write(old[: start + len(START_MARK)] + "\n" + body.strip() + "\n" + old[end:])
+    return [page, *copies]
+
+
 def _crack_records(
     study: Study, task: Task, records: Sequence[dict[str, Any]], seed: int
 ) -> list[dict[str, Any]]:
@@ -998,6 +1034,11 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--train-seeds", nargs="+", type=int, default=None, help="train only these seeds"
     )
+    parser.add_argument(
+        "--docs",
+        default=None,
+        help="after the report, fill the report block of DOCS/rl-study.md and copy its figures",
+    )
 
 
 def run_from_args(args: argparse.Namespace) -> int:
@@ -1015,6 +1056,9 @@ def run_from_args(args: argparse.Namespace) -> int:
     if "report" in args.only:
         # the report always covers the whole study (what has run of it)
         run_study(study, out, stages=["report"])
+        if args.docs is not None:
+            for path in write_docs(out, Path(args.docs)):
+                print(f"wrote {path}", file=sys.stderr)
     return 0
 
 

@@ -295,6 +295,22 @@ def test_the_whole_study_runs_small_and_resumes(tmp_path):
     assert (run / "env_options.json").is_file() and kept.stat().st_mtime_ns == stamp
     assert np.isfinite(json.loads((out / "summary.json").read_text())["costs"]["train"]["cpu_time"])
 
+    # --docs fills the marked block of docs/rl-study.md and copies the figures beside it
+    docs = tmp_path / "docs"
+    docs.mkdir()
+    (docs / "rl-study.md").write_text(
+        "# RL study\n\nkept\n<!-- rl-study-report:start -->\nold\n<!-- rl-study-report:end -->\nend\n"
+    )
+    argv = ["--config", str(config), "--out", str(out), "--only", "report", "--docs", str(docs)]
+    assert study_main(argv) == 0
+    page = (docs / "rl-study.md").read_text()
+    assert page.startswith("# RL study\n\nkept\n") and page.endswith("end\n") and "old" not in page
+    assert "### steps-8: reward 'steps'" in page and "| steps_optimum | 3 |" in page
+    assert "](rl-study/steps-8-curves.png)" in page
+    assert (docs / "rl-study" / "steps-8-cracks.png").stat().st_size > 0
+    (docs / "rl-study.md").write_text("no block\n")
+    assert study_main(argv) == 2
+
 
 def test_rollout_of_the_extremal_rule_is_never_weaker_than_it():
     config = QBMConfig(width=8, height=8)
