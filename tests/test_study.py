@@ -298,9 +298,8 @@ def test_the_whole_study_runs_small_and_resumes(tmp_path):
     # --docs fills the marked block of docs/rl-study.md and copies the figures beside it
     docs = tmp_path / "docs"
     docs.mkdir()
-    (docs / "rl-study.md").write_text(
-        "# RL study\n\nkept\n<!-- rl-study-report:start -->\nold\n<!-- rl-study-report:end -->\nend\n"
-    )
+    block = "<!-- rl-study-report:start -->\nold\n<!-- rl-study-report:end -->\n"
+    (docs / "rl-study.md").write_text("# RL study\n\nkept\n" + block + "end\n")
     argv = ["--config", str(config), "--out", str(out), "--only", "report", "--docs", str(docs)]
     assert study_main(argv) == 0
     page = (docs / "rl-study.md").read_text()
