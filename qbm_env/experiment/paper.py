@@ -763,7 +763,9 @@ def _roughness_section(ens: _Ensembles) -> list[str]:
         "`chi` of the ensemble-mean `W(l)^2` (jackknife error) and the mean of the per-path "
         "fits, windows `4 <= l <= H/4`, for the rms width and the range width; beside each, "
         "the same estimator on as many random-walk bridges of `H` rows (true `chi = 1/2`), "
-        "whose departure from 1/2 is the estimator's bias at this length and sample count.",
+        "whose departure from 1/2 is the estimator's bias at this length and sample count. "
+        "Where N < 3 (marked *) the ensemble error is the fit's own, which the correlated "
+        "windows of one path make too small.",
         "",
         "| reading | eta | N | width | chi (ensemble) | chi (per path) | bridges: ensemble "
         "| bridges: per path | bias (ensemble) |",
@@ -773,12 +775,10 @@ def _roughness_section(ens: _Ensembles) -> list[str]:
     for rule in RULES:
         for eta in ROUGHNESS_ETAS:
             chosen = [ln for ln in ens.select(128, rule, eta=eta) if "roughness" in ln["paper"]]
-            if len(chosen) < 3:
-                md.append(
-                    f"| {rule} | {eta:g} | {len(chosen)} | - | not run (fewer than 3 paths) "
-                    "| - | - | - | - |"
-                )
+            if not chosen:
+                md.append(f"| {rule} | {eta:g} | 0 | - | not run | - | - | - | - |")
                 continue
+            n_text = f"{len(chosen)}{'*' if len(chosen) < 3 else ''}"
             found = True
             for width in ("rms", "range"):
                 profiles = [
@@ -789,7 +789,7 @@ def _roughness_section(ens: _Ensembles) -> list[str]:
                 cal = bridge_calibration(ens.sizes.get(128, 128), len(chosen), width)
                 bias = None if cal["ensemble"][0] is None else cal["ensemble"][0] - 0.5
                 md.append(
-                    f"| {rule} | {eta:g} | {len(chosen)} | {width} | {_fmt(*ours['ensemble'])} | "
+                    f"| {rule} | {eta:g} | {n_text} | {width} | {_fmt(*ours['ensemble'])} | "
                     f"{_fmt(*ours['per_path'])} | {_fmt(*cal['ensemble'])} | "
                     f"{_fmt(*cal['per_path'])} | "
                     f"{'-' if bias is None else f'{bias:+.3f}'} |"
