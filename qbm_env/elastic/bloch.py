@@ -12,7 +12,7 @@ independent Bloch matrices
 Hermitian positive definite (``K0`` is, and the transform is unitary). With the free
 degrees of freedom of a cell ordered by column (four per column: two nodes, two
 components) every bond joins neighbouring columns, so each ``K(theta)`` is banded with a
-half-bandwidth of 7: a banded Cholesky factorisation (LAPACK ``zpbtrf``) costs ``O(W)``
+half-bandwidth of 5: a banded Cholesky factorisation (LAPACK ``zpbtrf``) costs ``O(W)``
 per mode, and a solve with a right-hand side given in real space costs a real FFT over the
 cells plus ``O(W)`` per mode. Nothing of the size of the 2-D lattice is factorised: the
 set-up is ``O(W H)`` and about 40 bytes a node, against seconds to minutes and about 7 KiB a

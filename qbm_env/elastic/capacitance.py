@@ -21,9 +21,9 @@ BLOCK = 256
 class BlockCholesky:
     """A lower-triangular factor ``L`` (n x n) that grows one row at a time.
 
-    Besides the row blocks, each diagonal block is kept as a Fortran-ordered ``BLOCK x
-    BLOCK`` array, the identity where no row is filled yet, so that BLAS solves it in place
-    with a right-hand side padded by zeros to ``BLOCK`` rows (the padded rows solve to 0).
+    Besides the row blocks, each diagonal block is kept packed (its rows one after the
+    other, which BLAS reads as the packed upper triangle of ``L^T``), so that a solve with
+    a block of ``h`` filled rows costs ``h^2 / 2``, however large ``BLOCK`` is.
     """
 
     def __init__(self) -> None:
@@ -31,14 +31,16 @@ class BlockCholesky:
         self._blocks: list[np.ndarray] = []
         self._diag: list[np.ndarray] = []
 
-    def _solve_diagonal(self, k: int, rhs: np.ndarray, trans: int) -> np.ndarray:
-        """``D_k^-1 rhs`` (``trans=1``: ``D_k^-T rhs``) for ``rhs`` of (h,) or (h, r)."""
+    def _solve_diagonal(self, k: int, rhs: np.ndarray, transposed: bool) -> np.ndarray:
+        """``D_k^-1 rhs`` (``D_k^-T rhs`` if ``transposed``) for ``rhs`` of (h,) or (h, r)."""
         h = len(rhs)
-        pad = np.zeros((BLOCK, *rhs.shape[1:]))
-        pad[:h] = rhs
-        if pad.ndim == 1:
-            return blas.dtrsv(self._diag[k], pad, lower=1, trans=trans, overwrite_x=1)[:h]
-        return blas.dtrsm(1.0, self._diag[k], pad, lower=1, trans_a=trans, overwrite_b=1)[:h]
+        ap = self._diag[k][: h * (h + 1) // 2]
+        # the packed rows of D_k are the packed upper triangle U = D_k^T: D_k x = b is
+        # U^T x = b (trans=1), D_k^T x = b is U x = b (trans=0)
+        trans = 0 if transposed else 1
+        if rhs.ndim == 1:
+            return blas.dtpsv(h, ap, rhs, trans=trans)
+        return np.stack([blas.dtpsv(h, ap, c, trans=trans) for c in rhs.T], axis=1)
 
     def solve_lower(self, b: np.ndarray, n: int | None = None) -> np.ndarray:
         """``L^-1 b`` for ``b`` of shape (n,) or (n, r); ``n``: the leading rows only."""
@@ -50,7 +52,7 @@ class BlockCholesky:
             rhs = x[lo : lo + h]
             if lo:
                 rhs -= self._blocks[k][:h, :lo] @ x[:lo]
-            x[lo : lo + h] = self._solve_diagonal(k, rhs, 0)
+            x[lo : lo + h] = self._solve_diagonal(k, rhs, False)
         return x
 
     def solve_upper(self, y: np.ndarray, n: int | None = None) -> np.ndarray:
@@ -60,7 +62,7 @@ class BlockCholesky:
         for k in range(-(-n // BLOCK) - 1, -1, -1):
             lo = k * BLOCK
             h = min(BLOCK, n - lo)
-            w[lo : lo + h] = self._solve_diagonal(k, w[lo : lo + h], 1)
+            w[lo : lo + h] = self._solve_diagonal(k, w[lo : lo + h], True)
             if lo:
                 w[:lo] -= self._blocks[k][:h, :lo].T @ w[lo : lo + h]
         return w
@@ -71,12 +73,13 @@ class BlockCholesky:
         k, r = divmod(n, BLOCK)
         if k == len(self._blocks):
             self._blocks.append(np.zeros((BLOCK, (k + 1) * BLOCK)))
-            self._diag.append(np.asfortranarray(np.eye(BLOCK)))
+            self._diag.append(np.zeros(BLOCK * (BLOCK + 1) // 2))
         blk = self._blocks[k]
         blk[r, :n] = row
         blk[r, n] = pivot
         lo = k * BLOCK
-        self._diag[k][r, : r + 1] = blk[r, lo : n + 1]
+        start = r * (r + 1) // 2
+        self._diag[k][start : start + r + 1] = blk[r, lo : n + 1]
         self.n = n + 1
 
     @property

@@ -23,8 +23,9 @@ Cholesky factor, instead of a sparse factorisation that takes tens of seconds at
 It is accepted only when the refinement reaches a residual below ``CONVERGED`` of the
 force, out of reach of double precision; otherwise the factorisation is made after all.
 The system refined is the same either way (the stiffness of the intact bonds, in extended
-precision), so the converged energies agree to extended precision (observed: 1e-18 of the
-largest), far below any difference of keys that double precision left undecided.
+precision), so the converged energies agree to extended precision (observed: below 7e-18
+of the largest, 32x32 to 256x256), far below any difference of keys that double precision
+left undecided.
 """
 
 from __future__ import annotations

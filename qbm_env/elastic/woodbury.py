@@ -42,6 +42,7 @@ cracked reference) is :mod:`qbm_env.elastic.green`.
 
 from __future__ import annotations
 
+import contextlib
 from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
@@ -56,6 +57,8 @@ if TYPE_CHECKING:
     from qbm_env.elastic.referee import Correction
 
 PIVOT_TOL = 1e-11
+# the tracked-displacement product runs on every BLAS thread above this size of P
+THREADED_GEMV_BYTES = 64 << 20
 # Dropped pivots above this (relative) are not plainly round-off: the solver then cannot
 # bound its error, and says so (energy_error() -> UNBOUNDED_ERROR; auto hands over to direct)
 ROUNDOFF_PIVOT = 1e-14
@@ -227,9 +230,13 @@ class WoodburySolver(ElasticSolver):
             w = self._solve_w()
             U = self.u0[self._nodes[:T]].copy()
             if self._m:
-                # one BLAS thread: a threaded gemv on a busy 2-core machine is several times
-                # slower at these sizes (and 20% faster than einsum's loop, measured)
-                with single_threaded_blas():
+                # one BLAS thread for small P: a threaded gemv on a busy 2-core machine is
+                # several times slower at 64x64-128x128 (and 20% faster than einsum's loop,
+                # measured); a large one is memory-bound and gains from both cores, busy or
+                # not (352 MB: 40 ms wall, 29 ms CPU on 2 threads against 118 ms and 27 ms
+                # on one, at a load average of 5)
+                big = 16 * T * self._m > THREADED_GEMV_BYTES
+                with contextlib.nullcontext() if big else single_threaded_blas():
                     U += (self._P[: 2 * T, : self._m] @ w).reshape(T, 2)
             self._U = U
         return self._U
