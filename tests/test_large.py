@@ -136,3 +136,18 @@ def test_fast_referee_in_the_dynamics_same_choices_as_direct(monkeypatch):
     ref = Simulation(cfg.replace(solver="direct"), seed=5).run()
     assert fast.order == ref.order
     assert fast.n_referred == ref.n_referred > 10
+
+
+def test_bench_sizes_table_json_and_fit(tmp_path, capsys):
+    """``qbm bench sizes``: one fresh process per size, the table, the fit, sizes.json."""
+    import json
+
+    from qbm_env.cli import main
+
+    assert main(["bench", "sizes", "--sizes", "8", "12", "--warm", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "| 8 |" in out and "| 12 |" in out and "fitted cost ~ L^x" in out
+    result = json.loads((tmp_path / "sizes.json").read_text())
+    assert [r["size"] for r in result["rows"]] == [8, 12]
+    assert all(r["peak_bytes"] > 0 and r["warm_cpu"] >= 0 for r in result["rows"])
+    assert set(result["fit"]) == {"seconds", "cpu", "broken"}
