@@ -272,8 +272,8 @@ class PeriodicGreen(Green):
         lattice: Lattice,
         table: np.ndarray,
         stiffness: sp.csr_matrix,
-        alpha: float = 1.0,
-        beta: float = 0.5,
+        alpha: float,
+        beta: float,
     ) -> None:
         self.alpha, self.beta = float(alpha), float(beta)
         self._bloch: BlochSolver | None = None
