@@ -27,6 +27,26 @@ def new_figure(figsize: tuple[float, float]) -> Any:
     return Figure(figsize=figsize)
 
 
+def save_log_log(
+    fig: Any,
+    ax: Any,
+    path: str | os.PathLike[str],
+    labels: tuple[str, str],
+    title: str,
+    x_base: int = 10,
+) -> None:
+    """Finish a benchmark's log-log plot (axes, small title, grid, legend) and save it."""
+    ax.set_xscale("log", base=x_base)
+    ax.set_yscale("log")
+    ax.set_xlabel(labels[0])
+    ax.set_ylabel(labels[1])
+    ax.set_title(title, fontsize=8)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    save_figure(fig, path, dpi=120)
+
+
 def bond_segments(lattice: Lattice, bonds: np.ndarray) -> np.ndarray:
     """Line segments ``(n, 2, 2)`` of the given bonds; a seam bond is drawn as two half bonds."""
     bonds = np.asarray(bonds, dtype=np.int64)

@@ -158,7 +158,7 @@ def format_result(result: dict[str, Any]) -> str:
 
 def save_plot(result: dict[str, Any], path: Path) -> Path:
     """Save the log-log plot of wall and CPU time per realization against ``L``."""
-    from qbm_env.plot import new_figure, save_figure
+    from qbm_env.plot import new_figure, save_log_log
 
     rows = result["rows"]
     size = [r["size"] for r in rows]
@@ -168,17 +168,7 @@ def save_plot(result: dict[str, Any], path: Path) -> Path:
     for key, label in (("seconds", "wall"), ("cpu", "CPU")):
         text = f"{label} (L^{fit[key]:.2f})" if fit else label
         ax.plot(size, [r[key] for r in rows], "o-", label=text)
-    ax.set_xscale("log", base=2)
-    ax.set_yscale("log")
-    ax.set_xlabel("L (L x L lattice)")
-    ax.set_ylabel("seconds per realization")
     cfg = result["config"]
-    ax.set_title(
-        f"{cfg['boundary']}, beta={cfg['beta']:g}, eta={cfg['eta']:g}, seed {result['seed']}",
-        fontsize=8,
-    )
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    save_figure(fig, path, dpi=120)
+    title = f"{cfg['boundary']}, beta={cfg['beta']:g}, eta={cfg['eta']:g}, seed {result['seed']}"
+    save_log_log(fig, ax, path, ("L (L x L lattice)", "seconds per realization"), title, x_base=2)
     return path

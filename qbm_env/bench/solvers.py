@@ -296,7 +296,7 @@ def format_result(result: dict[str, Any]) -> str:
 
 def save_plot(result: dict[str, Any], path: Path) -> Path:
     """Save the error-against-time-per-step plot (log-log) as a PNG."""
-    from qbm_env.plot import new_figure, save_figure
+    from qbm_env.plot import new_figure, save_log_log
 
     floor = 1e-17
     fig = new_figure((6, 4.2))
@@ -323,20 +323,12 @@ def save_plot(result: dict[str, Any], path: Path) -> Path:
             continue
         err = floor if r["solver"] == "direct" else max(r["max_error"], floor)
         ax.plot([r["ms_per_step"]], [err], marker, label=r["solver"])
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel("time per step (ms)")
-    ax.set_ylabel("largest relative bond-energy error")
     cfg = result["config"]
-    ax.set_title(
+    title = (
         f"{cfg['width']}x{cfg['height']} {cfg['boundary']}, beta={cfg['beta']:g}, "
-        f"eta={cfg['eta']:g} (direct at {floor:g}: exact by definition)",
-        fontsize=8,
+        f"eta={cfg['eta']:g} (direct at {floor:g}: exact by definition)"
     )
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    save_figure(fig, path, dpi=120)
+    save_log_log(fig, ax, path, ("time per step (ms)", "largest relative bond-energy error"), title)
     return path
 
 
