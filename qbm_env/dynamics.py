@@ -40,7 +40,7 @@ import numpy as np
 from qbm_env.config import QBMConfig, QBMConfigError
 from qbm_env.disorder import check_z, draw_z, log_threshold
 from qbm_env.elastic import ElasticSolver, make_solver
-from qbm_env.elastic.direct import attached_nodes
+from qbm_env.elastic.direct import load_bearing_bonds
 from qbm_env.elastic.referee import EXTENDED, refined_energy
 from qbm_env.lattice import Lattice, build_lattice
 
@@ -323,12 +323,13 @@ class Simulation:
         error = self.solver.energy_error()
         best = certified_choice(log_z, self._field, v, error, c.unit_floor)
         if best is None:
-            # bonds of pieces cut off from both grips carry exactly V = 0 (a fact of the
-            # graph, not of the solve): without them round-off may still decide
-            attached = attached_nodes(self.lattice, ~self.broken)[self.lattice.bonds[bonds, 0]]
-            if not attached.all():
-                v = np.where(attached, v, 0.0)
-                kept = np.flatnonzero(attached)
+            # bonds outside the load-bearing blocks (loose pieces, dangling chains, pieces
+            # hinged on one node) carry exactly V = 0, a fact of the graph and not of the
+            # solve: without them round-off may still decide
+            bearing = load_bearing_bonds(self.lattice, ~self.broken)[bonds]
+            if not bearing.all():
+                v = np.where(bearing, v, 0.0)
+                kept = np.flatnonzero(bearing)
                 sub = certified_choice(log_z[kept], self._field, v[kept], error, c.unit_floor)
                 if sub is not None:
                     best = int(kept[sub]) if sub >= 0 else -1

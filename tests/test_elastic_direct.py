@@ -4,9 +4,11 @@ import warnings
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from qbm_env.config import QBMConfig
-from qbm_env.elastic.direct import DirectSolver
+from qbm_env.elastic.direct import DirectSolver, attached_nodes, load_bearing_bonds
 from qbm_env.elastic.stiffness import bond_energy_of, stiffness_matrix
 from qbm_env.lattice import build_lattice
 
@@ -120,3 +122,58 @@ def test_beta_zero_dangling_node_and_collinear_pair():
     broken = ~solver.intact
     ref = _dense_min_norm_energies(lat, cfg, broken)
     np.testing.assert_allclose(V, ref, rtol=0, atol=1e-10 * ref.max())
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    W=st.integers(3, 9),
+    half_height=st.integers(1, 4),
+    boundary=st.sampled_from(["periodic", "free"]),
+    grips=st.sampled_from(["rigid", "affine"]),
+    beta=st.sampled_from([0.0, 0.5]),
+    fraction=st.floats(0.1, 0.6),
+    seed=st.integers(0, 2**31 - 1),
+)
+def test_bonds_off_the_load_bearing_blocks_carry_no_energy(
+    W, half_height, boundary, grips, beta, fraction, seed
+):
+    H = 2 * half_height
+    lat = build_lattice(W, H, boundary)
+    cfg = QBMConfig(width=W, height=H, beta=beta, boundary=boundary, grips=grips)
+    rng = np.random.default_rng(seed)
+    broken = (rng.random(lat.n_bonds) < fraction) & lat.breakable
+    bearing = load_bearing_bonds(lat, ~broken)
+    ref = _dense_min_norm_energies(lat, cfg, broken)
+    scale = max(ref.max(), cfg.alpha * (cfg.strain / W) ** 2)
+    assert not bearing[broken].any()
+    assert (ref[~bearing] <= 1e-20 * scale).all()
+    # pieces cut off from both grips are among them
+    loose = ~attached_nodes(lat, ~broken)[lat.bonds[:, 0]]
+    assert not bearing[loose].any()
+
+
+def test_a_piece_hinged_on_one_node_is_not_load_bearing():
+    W, H = 10, 8
+    lat = build_lattice(W, H, "periodic")
+    cfg = QBMConfig(width=W, height=H)
+    # a triangle of three interior nodes held by its corner `hinge` alone
+    a, b = 3 * W + 4, 3 * W + 5
+
+    def neighbours(n):
+        return set(lat.bonds[(lat.bonds == n).any(axis=1)].ravel()) - {n}
+
+    assert b in neighbours(a)
+    hinge = min(neighbours(a) & neighbours(b))
+    piece = {a, b, hinge}
+    inside = np.isin(lat.bonds, list(piece)).all(axis=1)
+    touches = np.isin(lat.bonds, [a, b]).any(axis=1)
+    broken = touches & ~inside
+    bearing = load_bearing_bonds(lat, ~broken)
+    solver = DirectSolver(lat, cfg)
+    for bond in np.flatnonzero(broken):
+        solver.on_break(int(bond))
+    V = solver.bond_energy(np.arange(lat.n_bonds))
+    assert inside.sum() == 3 and not bearing[inside].any()
+    assert attached_nodes(lat, ~broken)[[a, b]].all()  # still joined to the grips, via the hinge
+    assert (V[inside] < 1e-20 * V.max()).all()
+    assert bearing[~broken & ~inside].all()

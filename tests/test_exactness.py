@@ -145,3 +145,14 @@ def test_bench_fuzz_command_prints_counts_and_writes_one_line_per_case(tmp_path,
     assert "| all | 3 | 0 | 0 |" in text
     assert len((out / "fuzz.jsonl").read_text().splitlines()) == 3
     assert main(["bench", "fuzz", "--count", "0"]) == 2
+
+
+def test_pieces_hinged_on_one_node_are_decided_without_the_referee():
+    # small eta on the triangle reading leaves pieces hanging on one node, whose bonds carry
+    # V = 0 exactly but round-off in double precision: the old check (pieces cut off from
+    # both grips) sent 20 states of this run to the referee
+    config = QBMConfig(width=32, height=32, eta=0.1, interface="triangle")
+    fast = Simulation(config, seed=0).run()
+    direct = Simulation(config.replace(solver="direct"), seed=0).run()
+    assert fast.n_referred == 0 and direct.n_referred == 0
+    assert fast.order == direct.order

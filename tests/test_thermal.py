@@ -149,10 +149,8 @@ def test_paper_thermal_study_runs_resumes_and_reports(tmp_path, capsys):
     from qbm_env.experiment.studies import STUDIES, THERMAL_TEMPERATURES
 
     study = STUDIES["paper_thermal"]
-    assert study.n == 40 and study.axes["size"] == (64,) and study.axes["interface"] == (
-        "node",
-        "triangle",
-    )
+    assert study.n == 40 and study.axes["size"] == (64,)
+    assert study.axes["interface"] == ("node", "triangle")
     assert study.axes["temperature"] == THERMAL_TEMPERATURES and len(THERMAL_TEMPERATURES) >= 7
     out = tmp_path / "thermal"
     argv = ["experiment", "paper_thermal", "--sizes", "8", "--temperature", "0", "0.5"]
