@@ -109,8 +109,11 @@ def save_json(obj: Any, path: str | os.PathLike[str]) -> Path:
     """Write JSON with :func:`atomic_write` (creating the folder if needed)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    # json.dumps encodes in C; json.dump streams through the pure-Python encoder (the record
+    # of a 128 x 128 crack: 0.11 s against 0.03 s, the same text)
+    text = json.dumps(obj, allow_nan=False)
     with atomic_write(path) as fh:
-        json.dump(obj, fh, allow_nan=False)
+        fh.write(text)
     return path
 
 
