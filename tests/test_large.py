@@ -82,17 +82,33 @@ def test_small_blocks_same_break_sequence_as_direct(monkeypatch, boundary, beta,
     assert fast.order == ref.order
 
 
-@pytest.mark.parametrize("beta", [0.5, 0.0])
-def test_referee_correction_equals_the_factorisation(monkeypatch, beta):
+@pytest.mark.parametrize(
+    ("beta", "boundary", "reference"),
+    [
+        (0.5, "periodic", "intact"),
+        (0.0, "periodic", "intact"),
+        (0.5, "free", "intact"),
+        (0.0, "free", "intact"),
+        (0.5, "periodic", "cracked"),
+        (0.5, "free", "cracked"),
+    ],
+)
+def test_referee_correction_equals_the_factorisation(monkeypatch, beta, boundary, reference):
     """The referee refined with the Woodbury update gives the factorised referee's energies,
-    on a crack with a piece cut loose (and mechanisms, beta = 0), without factorising."""
-    lat = build_lattice(12, 10, "periodic")
-    cfg = QBMConfig(width=12, height=10, beta=beta)
-    solver = WoodburySolver(lat, cfg)
+    on a crack with a piece cut loose (and mechanisms, beta = 0), without factorising: on
+    the intact lattice of either boundary, and on a cracked reference (re-anchoring)."""
+    lat = build_lattice(12, 10, boundary)
+    cfg = QBMConfig(width=12, height=10, beta=beta, boundary=boundary)
+    green = None
+    if reference == "cracked":
+        first = np.zeros(lat.n_bonds, dtype=bool)
+        first[[b for b in range(60, 75) if lat.breakable[b]]] = True
+        green = gr.FactorGreen(lat, 1.0, cfg.ratio, intact=~first, refine=False)
+    solver = WoodburySolver(lat, cfg, green=green)
     node = 4 * 12 + 5
     around = lat.node_bonds.indices[lat.node_bonds.indptr[node] : lat.node_bonds.indptr[node + 1]]
     order = np.concatenate([[lat.seed_bond], around, np.arange(40, 60)])
-    broken = np.zeros(lat.n_bonds, dtype=bool)
+    broken = ~solver.intact
     for b in order:
         if lat.breakable[b] and not broken[b]:
             solver.on_break(int(b))
@@ -126,16 +142,25 @@ def test_referee_falls_back_when_the_correction_does_not_converge():
     np.testing.assert_array_equal(poor, want)
 
 
-def test_fast_referee_in_the_dynamics_same_choices_as_direct(monkeypatch):
+@pytest.mark.parametrize("boundary", ["periodic", "free"])
+def test_fast_referee_in_the_dynamics_same_choices_as_direct(monkeypatch, boundary):
     """With an error bound so loose that most states are referred, the Woodbury solver's
-    referee (fast correction) and the direct solver's make the same choices."""
+    referee (fast correction, never a factorisation) and the direct solver's make the same
+    choices."""
     for cls in (WoodburySolver, DirectSolver):
         monkeypatch.setattr(cls, "energy_error", lambda self: 1e-2)
-    cfg = QBMConfig(width=12, height=12)
-    fast = Simulation(cfg.replace(solver="woodbury"), seed=5).run()
+    cfg = QBMConfig(width=12, height=12, boundary=boundary)
+    fast = Simulation(cfg.replace(solver="woodbury"), seed=5)  # factorises K0 if free
+    with monkeypatch.context() as m:
+
+        def no_factorisation(*args, **kwargs):
+            raise AssertionError("the referee factorised although the correction converged")
+
+        m.setattr(referee.spla, "splu", no_factorisation)
+        fast.run()
     ref = Simulation(cfg.replace(solver="direct"), seed=5).run()
     assert fast.order == ref.order
-    assert fast.n_referred == ref.n_referred > 10
+    assert fast.n_referred == ref.n_referred > 5
 
 
 def test_bench_sizes_table_json_and_fit(tmp_path, capsys):

@@ -92,6 +92,14 @@ class Green:
         """The intact equilibrium ``u0`` (n_nodes, 2) for the prescribed grip displacement."""
         raise NotImplementedError
 
+    def apply(self, f: np.ndarray) -> np.ndarray:
+        """``G f`` for a force ``f`` on every dof, shape (2 n_nodes,), unrefined.
+
+        Entries of ``f`` on held dofs (grips, and the loose pieces of a cracked reference)
+        are ignored, and the result is zero there: the referee's correction solve.
+        """
+        raise NotImplementedError
+
 
 _BLAS_THREAD_API = (
     ("scipy_openblas_set_num_threads64_", "scipy_openblas_get_num_threads64_"),
@@ -322,6 +330,9 @@ class PeriodicGreen(Green):
         u[lat.grip != 0] = u_grip[lat.grip != 0]
         return u
 
+    def apply(self, f: np.ndarray) -> np.ndarray:
+        return self.bloch.solve(f)
+
 
 class ColumnGreen(Green):
     """``G`` column by column: the response to a source node is solved the first time it is
@@ -454,6 +465,12 @@ class FactorGreen(ColumnGreen):
         )
         return u.reshape(-1, 2)
 
+    def apply(self, f: np.ndarray) -> np.ndarray:
+        u = np.zeros(len(f))
+        with self._lock:
+            u[self._free] = self._lu.solve(f[self._free])
+        return u
+
 
 class LazyPeriodicGreen(ColumnGreen):
     """``G`` of a periodic lattice from row-0 responses solved on demand (no table).
@@ -501,6 +518,9 @@ class LazyPeriodicGreen(ColumnGreen):
 
     def intact_displacement(self, u_grip: np.ndarray) -> np.ndarray:
         return self.bloch.intact_displacement(u_grip)
+
+    def apply(self, f: np.ndarray) -> np.ndarray:
+        return self.bloch.solve(f)
 
 
 def build_periodic_table(lattice: Lattice, alpha: float, beta: float, out: np.ndarray) -> None:

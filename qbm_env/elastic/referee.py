@@ -18,8 +18,8 @@ and converge to the minimum-norm solution; mechanisms stretch no intact bond, so
 energies are those of every minimiser.
 
 The correction solve only has to contract the error, so a solver may offer its own (the
-Woodbury update on a periodic lattice does: two Bloch solves of the whole lattice and its
-Cholesky factor, instead of a sparse factorisation that takes tens of seconds at 512x512).
+Woodbury update does: two solves with its reference's Green's function and its Cholesky
+factor, instead of a sparse factorisation that takes tens of seconds at 512x512).
 It is accepted only when the refinement reaches a residual below ``CONVERGED`` of the
 force, out of reach of double precision; otherwise the factorisation is made after all.
 The system refined is the same either way (the stiffness of the intact bonds, in extended

@@ -175,19 +175,17 @@ class WoodburySolver(ElasticSolver):
         return super().energy_error()
 
     def referee_correction(self) -> Correction | None:
-        """``K_c^-1 r = G r + G B^T M^-1 B G r`` (this update), on a periodic intact reference.
+        """``K_c^-1 r = G r + G B^T M^-1 B G r`` (this update) for the referee's refinement.
 
-        ``G`` is applied to any right-hand side by Bloch modes
-        (:class:`~qbm_env.elastic.bloch.BlochSolver`, two solves of the whole lattice), ``M^-1``
-        by the Cholesky factor held: about the cost of two row-0 responses, against a sparse
-        factorisation of the cracked lattice. Residuals on the nodes attached to a grip lie
-        in the range of the cracked stiffness, so ``M w = B G r`` is consistent, and the kept
-        variables solve it even where pivots were dropped. None on a cracked or free-boundary
-        reference.
+        ``G`` of the reference is applied to any right-hand side (:meth:`Green.apply`: by
+        Bloch modes on a periodic intact lattice, two solves of the whole lattice; by the
+        reference's own factorisation otherwise), ``M^-1`` by the Cholesky factor held:
+        about the cost of two responses, against a fresh sparse factorisation of the cracked
+        lattice. Residuals on the nodes attached to a grip lie in the range of the cracked
+        stiffness, so ``M w = B G r`` is consistent, and the kept variables solve it even
+        where pivots were dropped.
         """
-        bloch = getattr(self.green, "bloch", None)
-        if bloch is None or self.green.intact is not None:
-            return None
+        apply = self.green.apply
         m = self._m
         chol = self._chol
         vi, vj, e = self._var_i[:m].copy(), self._var_j[:m].copy(), self._var_e[:m].copy()
@@ -196,14 +194,14 @@ class WoodburySolver(ElasticSolver):
         def correction(r: np.ndarray, free: np.ndarray) -> np.ndarray:
             f = np.zeros(n_dofs)
             f[free] = r
-            u = bloch.solve(f).reshape(-1, 2)
+            u = apply(f).reshape(-1, 2)
             if m:
                 b = np.einsum("vk,vk->v", u[vi] - u[vj], e)
                 z = chol.solve_upper(chol.solve_lower(b, m), m)
                 force = np.zeros((n_dofs // 2, 2))
                 np.add.at(force, vi, e * z[:, None])
                 np.add.at(force, vj, -e * z[:, None])
-                u += bloch.solve(force.ravel()).reshape(-1, 2)
+                u += apply(force.ravel()).reshape(-1, 2)
             return u.ravel()[free]
 
         return correction
