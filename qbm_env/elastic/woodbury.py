@@ -254,10 +254,7 @@ class WoodburySolver(ElasticSolver):
         k = len(e)
         # columns of H = B G B^T of the new variables against the kept ones, (m, k)
         ri_kept, rj_kept = self._var_ri[:m], self._var_rj[:m]
-        h = np.stack(
-            [np.einsum("vk,vk->v", c[ri_kept] - c[rj_kept], self._var_e[:m]) for c in cols],
-            axis=1,
-        )
+        h = np.einsum("kvc,vc->vk", cols[:, ri_kept] - cols[:, rj_kept], self._var_e[:m])
         x = self._chol.solve_lower(-h) if m else np.zeros((0, k))
         # couplings among the new components: hh[a, b] = e_a . (col_b[i] - col_b[j])
         hh = np.einsum("ka,la->kl", e, cols[:, ri] - cols[:, rj])
@@ -294,9 +291,10 @@ class WoodburySolver(ElasticSolver):
 
     def _track(self, nodes: np.ndarray) -> None:
         """Add rows of ``P`` for nodes not tracked yet."""
-        new = np.unique(nodes[self._row[nodes] < 0])
-        if not len(new):
+        untracked = self._row[nodes] < 0
+        if not untracked.any():  # the usual case: skip np.unique
             return
+        new = np.unique(nodes[untracked])
         T = self._n_tracked
         T2 = T + len(new)
         if T2 > len(self._nodes):
