@@ -322,10 +322,11 @@ class Simulation:
         v = self.solver.unit_energy(bonds)
         error = self.solver.energy_error()
         best = certified_choice(log_z, self._field, v, error, c.unit_floor)
-        if best is None:
+        if best is None and bool((v <= error * error).any()):
             # bonds outside the load-bearing blocks (loose pieces, dangling chains, pieces
             # hinged on one node) carry exactly V = 0, a fact of the graph and not of the
-            # solve: without them round-off may still decide
+            # solve: without them round-off may still decide. Such a bond's computed v is
+            # within the bound of 0, so the graph search is needed only if some v is.
             bearing = load_bearing_bonds(self.lattice, ~self.broken)[bonds]
             if not bearing.all():
                 v = np.where(bearing, v, 0.0)
