@@ -45,7 +45,7 @@ import numpy as np
 from agents.compare import COLUMNS, MEASURED, check_policy_spec, has_matplotlib, parse_seeds
 from qbm_env.config import QBMConfig, QBMConfigError
 from qbm_env.envs.rewards import REWARD_PRESETS, reward_weights
-from qbm_env.io import atomic_write
+from qbm_env.io import atomic_write, fill_marked_block
 
 #: Keys of the TOML file, per table (an unknown key is an error that lists these).
 STUDY_KEYS = ("evaluation", "training", "agents", "tasks")
@@ -976,21 +976,15 @@ def write_docs(out: Path, docs: Path) -> list[Path]:
     report = out / "report.md"
     if not report.is_file():
         raise ValueError(f"{report} does not exist: run the report stage first")
-    page = docs / DOCS_PAGE
-    old = page.read_text()
-    start, end = old.find(START_MARK), old.find(END_MARK)
-    if start < 0 or end < start:
-        raise ValueError(f"{page} has no {START_MARK} ... {END_MARK} block to fill")
     body = report.read_text().split("\n", 2)[2]  # without the report's own title
     figures = re.findall(r"\]\(([^)/]+)/([^)/]+\.png)\)", body)
     body = re.sub(r"\]\(([^)/]+)/([^)/]+\.png)\)", rf"]({DOCS_IMG}/\1-\2)", body)
     body = re.sub(r"^## ", "### ", body, flags=re.M)
+    page = fill_marked_block(docs / DOCS_PAGE, START_MARK, END_MARK, body.strip())
     (docs / DOCS_IMG).mkdir(exist_ok=True)
     copies = []
     for task, name in figures:
         copies.append(Path(shutil.copy(out / task / name, docs / DOCS_IMG / f"{task}-{name}")))
-    with atomic_write(page) as fh:
-        fh.write(old[: start + len(START_MARK)] + "\n" + body.strip() + "\n" + old[end:])
     return [page, *copies]
 
 

@@ -117,6 +117,24 @@ def save_json(obj: Any, path: str | os.PathLike[str]) -> Path:
     return path
 
 
+def fill_marked_block(
+    page: str | os.PathLike[str], start_mark: str, end_mark: str, text: str
+) -> Path:
+    """Replace what stands between ``start_mark`` and ``end_mark`` in ``page`` by ``text``.
+
+    The marks stay; the page is rewritten with :func:`atomic_write`. Raises ``ValueError``
+    if the page has no such block.
+    """
+    page = Path(page)
+    old = page.read_text()
+    start, end = old.find(start_mark), old.find(end_mark)
+    if start < 0 or end < start:
+        raise ValueError(f"{page} has no {start_mark} ... {end_mark} block to fill")
+    with atomic_write(page) as fh:
+        fh.write(old[: start + len(start_mark)] + "\n" + text + "\n" + old[end:])
+    return page
+
+
 def output_folder(path: str | os.PathLike[str], what: str = "output folder") -> Path:
     """Create the folder ``path`` if needed and check that files can be made in it.
 

@@ -32,7 +32,7 @@ import numpy as np
 
 from qbm_env.experiment.runner import jsonable, machine_description
 from qbm_env.experiment.store import RESULTS_NAME, read_lines
-from qbm_env.io import atomic_write
+from qbm_env.io import atomic_write, fill_marked_block
 
 PAPER_ERROR = 0.03
 """The paper's own uncertainty of a tabulated ``D_f`` (its text suggests about +-0.03)."""
@@ -425,12 +425,7 @@ def write_paper_report(
 
 
 def _copy_to_docs(text: str, figures: Sequence[Path], docs: Path) -> list[Path]:
-    page = docs / REPORT_NAME
-    old = page.read_text()
-    start, end = old.find(START_MARK), old.find(END_MARK)
-    if start < 0 or end < start:
-        raise ValueError(f"{page} has no {START_MARK} ... {END_MARK} block to fill")
-    page.write_text(old[: start + len(START_MARK)] + "\n" + text + "\n" + old[end:])
+    page = fill_marked_block(docs / REPORT_NAME, START_MARK, END_MARK, text)
     (docs / IMG_DIR).mkdir(exist_ok=True)
     copies = [Path(shutil.copy(f, docs / IMG_DIR / f.name)) for f in figures]
     return [page, *copies]
