@@ -27,6 +27,7 @@ import numpy as np
 from qbm_env.bench.solvers import machine_info
 from qbm_env.cli import add_model_options, config_from_args
 from qbm_env.config import QBMConfig, QBMConfigError
+from qbm_env.io import atomic_write
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
@@ -58,7 +59,8 @@ def run_from_args(args: argparse.Namespace) -> int:
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        (out / "sizes.json").write_text(json.dumps(result, indent=2))
+        with atomic_write(out / "sizes.json") as fh:  # NaN allowed: an unknown load average
+            fh.write(json.dumps(result, indent=2))
         save_plot(result, out / "sizes.png")
     return 0
 

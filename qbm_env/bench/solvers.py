@@ -36,6 +36,7 @@ from qbm_env.cli import add_model_options, config_from_args
 from qbm_env.config import QBMConfig, QBMConfigError
 from qbm_env.dynamics import Simulation
 from qbm_env.elastic import make_solver
+from qbm_env.io import atomic_write
 from qbm_env.lattice import build_lattice
 
 DEFAULT_CG_TOLS = "1e-2,1e-4,1e-6,1e-8,1e-10,1e-12"
@@ -132,7 +133,8 @@ def run_from_args(args: argparse.Namespace) -> int:
     if args.out is not None:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        (out / "solvers.json").write_text(json.dumps(result, indent=1))
+        with atomic_write(out / "solvers.json") as fh:  # NaN allowed: an unknown load average
+            fh.write(json.dumps(result, indent=1))
         print(f"wrote {out / 'solvers.json'}")
         try:
             path = save_plot(result, out / "solvers.png")
