@@ -860,9 +860,9 @@ def _finite_size_section(ens: _Ensembles) -> list[str]:
 def thermal_temperatures(ens: _Ensembles) -> list[float]:
     """The temperatures ``T > 0`` measured at the thermal study's point (any reading)."""
     found = set()
+    size = ens.sizes.get(THERMAL_SIZE, THERMAL_SIZE)
     for ln in ens.lines:
         params, temperature = ln["params"], float(ln["params"].get("temperature", 0.0))
-        size = ens.sizes.get(THERMAL_SIZE, THERMAL_SIZE)
         if temperature > 0 and _match(
             params, size, params["interface"], 1, 1, 0.5, "rigid", temperature
         ):
