@@ -1,45 +1,125 @@
 """How much memory one realization needs, estimated from the config before anything is built.
 
-The estimate adds up what the lattice and the dynamics hold per node and what the solver
-``config.solver`` allocates: the sparse Cholesky factorisation of the stiffness matrix
-(``direct``, and the factorisations ``auto`` and ``woodbury`` make of the reference or the
-cracked lattice), the sparse matrix and preconditioner of ``cg``, and the Green's-function
-table of the periodic lattice when the fast solver uses one. The per-node figures are peak
-resident sizes measured at 200 x 200 and 400 x 400 (``/usr/bin/time -v``): the lattice and
-its state about 1 KiB a node, a factorisation about 7 KiB a node (it grows slowly, like
-``log n``, so larger lattices need somewhat more than the estimate).
+The estimate adds up the parts that the run holds at its peak (docs/reliability.md#memory
+lists them with the sizes measured against it):
+
+- the process itself (Python, numpy, scipy and this package) and, a node at a time, the
+  lattice, the thresholds and the dynamics' state;
+- ``direct``: a sparse factorisation of the stiffness, whose fill grows as ``n log n``;
+  ``cg``: its matrix, preconditioner and work vectors;
+- ``woodbury`` and ``auto``: the Green's function of the intact lattice (the periodic table,
+  counted twice for the run that builds it; above the table limit, the row-0 responses
+  solved on demand, counted twice for the copy made when their store grows; on the free
+  boundary, a factorisation and one response of the whole
+  lattice for each node that joins the crack) and the dense update of the crack: the
+  tracked-node responses ``P`` (``16 T m`` bytes, counted twice for the copy made when it
+  grows) and the capacitance factor (``4 m^2`` bytes), for ``m`` crack variables and
+  ``T`` tracked nodes. ``auto`` re-anchors past ``max_variables`` variables: then the
+  update up to that size, a factorisation of the cracked lattice and the responses of the
+  next ``ANCHOR_VARIABLES`` variables' nodes.
+
+The crack itself is estimated from the extremal rule's bonds at breakdown (:func:`crack_bonds`),
+measured near the defaults; the estimate is therefore that of a typical realization,
+not a bound.
 """
 
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 
 from qbm_env.config import QBMConfig, QBMConfigError
 
+#: Bytes of the process before a lattice exists (interpreter, numpy, scipy, qbm_env).
+PROCESS_BYTES = 70 << 20
 #: Bytes per node of the lattice, the thresholds and the dynamics' state.
 STATE_BYTES_PER_NODE = 1 << 10
-#: Bytes per node of a sparse Cholesky factorisation of the stiffness matrix.
-FACTOR_BYTES_PER_NODE = 7 << 10
+#: A sparse factorisation of the stiffness takes this times ``n log2 n`` bytes.
+FACTOR_BYTES_PER_NODE_LOG = 512
 #: Bytes per node of the ``cg`` solver's matrix, preconditioner and work vectors.
-CG_BYTES_PER_NODE = 2 << 10
+CG_BYTES_PER_NODE = 4 << 10
+#: Bonds at breakdown of a 64 x 64 lattice, and their growth exponent in the height:
+#: ``(eta, bonds at H = 64, exponent)``, the mean of seeds 0-1 at 32 and 64 for eta < 1 and
+#: of 100 seeds from 32 to 512 at eta = 1 (node reading, beta = 0.5, a = 1).
+CRACK_TABLE = ((0.1, 5850.0, 1.95), (0.2, 3290.0, 1.42), (0.3, 1600.0, 1.07), (0.5, 670.0, 1.07),
+               (1.0, 309.0, 1.07))  # fmt: skip
+#: Invasion-like cracks (eta below the table) break up to this fraction of the bonds.
+DENSE_CRACK_FRACTION = 0.65
+#: Tracked nodes per broken bond, and crack nodes (sources of a response) per broken bond.
+TRACKED_PER_BOND = 1.43
+SOURCES_PER_BOND = 0.83
+#: Row-0 responses solved on demand, as a fraction of the width (93 of 512 and 161 of 1024
+#: measured).
+COLUMN_FRACTION = 0.17
+
+
+def crack_bonds(config: QBMConfig) -> float:
+    """Bonds broken at breakdown, estimated from :data:`CRACK_TABLE` (a typical realization).
+
+    Interpolated in ``log eta`` between the table's rows (the ``eta = 1`` row above it); below
+    its first row the crack is taken as dense as invasion percolation's.
+    """
+    n_bonds = 3 * config.width * config.height
+    dense = DENSE_CRACK_FRACTION * n_bonds
+    eta = config.eta
+    if eta < CRACK_TABLE[0][0]:
+        return dense
+    rows = [r for r in CRACK_TABLE if r[0] <= eta]
+    lo = rows[-1]
+    hi = next((r for r in CRACK_TABLE if r[0] > eta), lo)
+    t = 0.0 if hi is lo else math.log(eta / lo[0]) / math.log(hi[0] / lo[0])
+    at_64 = math.exp((1 - t) * math.log(lo[1]) + t * math.log(hi[1]))
+    exponent = (1 - t) * lo[2] + t * hi[2]
+    return min(dense, at_64 * (config.height / 64) ** exponent)
+
+
+def _factor_bytes(n_nodes: int) -> int:
+    return int(FACTOR_BYTES_PER_NODE_LOG * n_nodes * math.log2(max(n_nodes, 2)))
+
+
+def _update_bytes(tracked: float, variables: float) -> int:
+    """``P`` (and its copy when it grows) and the capacitance factor."""
+    return int(2 * 16 * tracked * variables + 4 * variables**2)
 
 
 def realization_bytes(config: QBMConfig) -> int:
     """Estimated peak memory, in bytes, of one realization of ``config``."""
-    from qbm_env.elastic import green
+    from qbm_env.elastic import auto, green
 
     n_nodes = config.width * config.height
-    total = n_nodes * STATE_BYTES_PER_NODE
+    total = PROCESS_BYTES + n_nodes * STATE_BYTES_PER_NODE
     if config.eta == 0:  # invasion percolation: no solver at all
         return total
     if config.solver == "cg":
         return total + n_nodes * CG_BYTES_PER_NODE
-    total += n_nodes * FACTOR_BYTES_PER_NODE
-    if config.solver in ("auto", "woodbury") and config.boundary == "periodic":
+    if config.solver == "direct":
+        return total + _factor_bytes(n_nodes)
+    response = 32 * n_nodes  # one source node's response over the whole lattice
+    bonds = crack_bonds(config)
+    if config.boundary == "periodic":
         table = green.table_bytes(config.width, config.height)
         if table <= green.TABLE_MAX_BYTES:
-            total += table
+            total += 2 * table
+        else:  # half a response a column (the mirror symmetry), and the store's copy as it grows
+            total += 2 * int(COLUMN_FRACTION * config.width) * response // 2
+    else:
+        sources = min(n_nodes, SOURCES_PER_BOND * bonds)
+        total += _factor_bytes(n_nodes) + int(1.25 * sources * response)
+    per_bond = 1 if config.beta == 0 else 2
+    variables = per_bond * bonds
+    limit = auto.default_max_variables(n_nodes) if config.solver == "auto" else math.inf
+    if variables <= limit:
+        return total + _update_bytes(min(n_nodes, TRACKED_PER_BOND * bonds), variables)
+    # auto past its first switch point: the update up to there, then a factorisation
+    total += _update_bytes(min(n_nodes, TRACKED_PER_BOND * limit / per_bond), limit)
+    total += _factor_bytes(n_nodes)
+    ratio = config.beta / config.alpha
+    if auto.REANCHOR_RATIOS[0] <= ratio <= auto.REANCHOR_RATIOS[1]:
+        anchored = auto.ANCHOR_VARIABLES
+        sources = min(n_nodes, SOURCES_PER_BOND * anchored / per_bond)
+        total += int(1.25 * sources * response)
+        total += _update_bytes(min(n_nodes, TRACKED_PER_BOND * bonds), anchored)
     return total
 
 

@@ -168,6 +168,7 @@ def test_bench_sizes_table_json_and_fit(tmp_path, capsys):
     import json
 
     from qbm_env.cli import main
+    from qbm_env.memory import realization_bytes
 
     assert main(["bench", "sizes", "--sizes", "8", "12", "--warm", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
@@ -175,4 +176,8 @@ def test_bench_sizes_table_json_and_fit(tmp_path, capsys):
     result = json.loads((tmp_path / "sizes.json").read_text())
     assert [r["size"] for r in result["rows"]] == [8, 12]
     assert all(r["peak_bytes"] > 0 and r["warm_cpu"] >= 0 for r in result["rows"])
+    # the memory check's estimate beside the measured peak, for the same config
+    estimate = realization_bytes(QBMConfig(width=12, height=12))
+    assert result["rows"][1]["estimate_bytes"] == estimate
+    assert f"| {estimate / 1e9:.2f} |" in out.splitlines()[-3]
     assert set(result["fit"]) == {"seconds", "cpu", "broken"}

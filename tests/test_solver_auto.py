@@ -84,8 +84,8 @@ def test_default_switch_point_and_pickling():
     lat = build_lattice(16, 16, "periodic")
     solver = AutoSolver(lat, cfg)
     assert solver.max_variables == int(1.5 * lat.n_nodes)
-    assert default_max_variables(build_lattice(64, 64, "free")) == 2560
-    assert default_max_variables(build_lattice(1024, 1024, "periodic")) == 20_000
+    assert default_max_variables(64 * 64) == 2560
+    assert default_max_variables(1024 * 1024) == 20_000
     sim = Simulation(cfg, seed=1)
     for _ in range(10):
         sim.step()

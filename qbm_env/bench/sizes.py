@@ -3,7 +3,8 @@
 Each ``L`` of ``--sizes`` runs ``Simulation(QBMConfig(width=L, height=L, ...), seed).run()``
 in a fresh Python process (so that its peak memory is its own, and no Green's function is
 shared between sizes), which reports its set-up and run times, wall and CPU (user + system
-of the process), its peak resident memory (``ru_maxrss``), the bonds broken and the states
+of the process), its peak resident memory (``ru_maxrss``) beside the memory check's
+estimate (:func:`~qbm_env.memory.realization_bytes`), the bonds broken and the states
 referred to the referee. ``--warm`` runs every realization a second time in the same
 process (a table already in the cache and in memory: the cost of the next realization of
 an ensemble). The table ends with the exponent of ``cost ~ L^x`` fitted by least squares
@@ -90,6 +91,7 @@ def _cpu() -> float:
 def measure_here(config: QBMConfig, seed: int, warm: bool) -> dict[str, Any]:
     """Time one realization in this process (set-up and run apart); optionally a second."""
     from qbm_env.dynamics import Simulation
+    from qbm_env.memory import realization_bytes
 
     t0, c0 = time.perf_counter(), _cpu()
     sim = Simulation(config, seed=seed)
@@ -108,6 +110,7 @@ def measure_here(config: QBMConfig, seed: int, warm: bool) -> dict[str, Any]:
         "seconds": t2 - t0,
         "cpu": c2 - c0,
         "peak_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
+        "estimate_bytes": realization_bytes(config),
     }
     if warm:
         t3, c3 = time.perf_counter(), _cpu()
@@ -137,8 +140,8 @@ def format_result(result: dict[str, Any]) -> str:
         f"machine: {result['machine']['summary']}",
         "",
         "| L | broken | referred | set-up wall (CPU) s | run wall (CPU) s | total wall s |"
-        " total CPU s | peak memory GB | warm wall (CPU) s |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        " total CPU s | peak memory GB | estimate GB | warm wall (CPU) s |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in result["rows"]:
         warm = f"{r['warm_seconds']:.2f} ({r['warm_cpu']:.2f})" if "warm_seconds" in r else "-"
@@ -146,7 +149,8 @@ def format_result(result: dict[str, Any]) -> str:
             f"| {r['size']} | {r['broken']} | {r['referred']} | "
             f"{r['setup_seconds']:.2f} ({r['setup_cpu']:.2f}) | "
             f"{r['run_seconds']:.2f} ({r['run_cpu']:.2f}) | {r['seconds']:.2f} | "
-            f"{r['cpu']:.2f} | {r['peak_bytes'] / 1e9:.2f} | {warm} |"
+            f"{r['cpu']:.2f} | {r['peak_bytes'] / 1e9:.2f} | "
+            f"{r['estimate_bytes'] / 1e9:.2f} | {warm} |"
         )
     fit = result["fit"]
     if fit:

@@ -46,7 +46,7 @@ ANCHOR_VARIABLES = 1000
 REANCHOR_RATIOS = (1e-3, 1e3)
 
 
-def default_max_variables(lattice: Lattice) -> int:
+def default_max_variables(n_nodes: int) -> int:
     """The first switch point: ``min(1.5 n, 40 sqrt(n), MAX_VARIABLES)`` for ``n`` nodes.
 
     The intact-lattice step grows as ``m^2`` (31 ms at ``m = 6000``, 71 ms at 8000, at
@@ -54,7 +54,7 @@ def default_max_variables(lattice: Lattice) -> int:
     at 64x64, 25 ms at 128x128), so the break-even ``m`` grows as the square root of that,
     about as ``sqrt(n)``: 2560 variables at 64x64, 5120 at 128x128.
     """
-    n = lattice.n_nodes
+    n = n_nodes
     return min(
         int(MAX_VARIABLES_PER_NODE * n), int(MAX_VARIABLES_PER_SQRT_NODE * n**0.5), MAX_VARIABLES
     )
@@ -87,7 +87,7 @@ class AutoSolver(ElasticSolver):
     ) -> None:
         super().__init__(lattice, config)
         self.max_variables = (
-            default_max_variables(lattice) if max_variables is None else max_variables
+            default_max_variables(lattice.n_nodes) if max_variables is None else max_variables
         )
         self.anchor_variables = ANCHOR_VARIABLES if anchor_variables is None else anchor_variables
         if self.max_variables < 1 or self.anchor_variables < 1:
