@@ -57,12 +57,14 @@ COLUMN_FRACTION = 0.17
 def crack_bonds(config: QBMConfig) -> float:
     """Bonds broken at breakdown, estimated from :data:`CRACK_TABLE` (a typical realization).
 
-    Interpolated in ``log eta`` between the table's rows (the ``eta = 1`` row above it); below
-    its first row the crack is taken as dense as invasion percolation's.
+    The extremal rule depends on ``a eta`` alone (its key is ``log z - (a eta / 2) log v``),
+    so the table's ``eta`` (at ``a = 1``) is read as ``a eta``: interpolated in its log
+    between the rows (the ``eta = 1`` row above them); below the first row the crack is
+    taken as dense as invasion percolation's.
     """
     n_bonds = 3 * config.width * config.height
     dense = DENSE_CRACK_FRACTION * n_bonds
-    eta = config.eta
+    eta = config.a * config.eta
     if eta < CRACK_TABLE[0][0]:
         return dense
     rows = [r for r in CRACK_TABLE if r[0] <= eta]

@@ -31,6 +31,8 @@ def test_crack_bonds_follow_the_table_and_fall_with_eta():
     # below the table, as dense as invasion percolation; the crack grows with the height
     assert bonds[0] == pytest.approx(0.65 * 3 * 128 * 128)
     assert crack_bonds(BASE.replace(height=256)) > crack_bonds(BASE)
+    # the rule depends on a eta alone, so does the estimate
+    assert crack_bonds(BASE.replace(eta=1.0, a=0.3)) == crack_bonds(BASE.replace(eta=0.3, a=1.0))
 
 
 def test_fast_solver_counts_its_table_or_its_responses():
