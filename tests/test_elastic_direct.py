@@ -177,3 +177,27 @@ def test_a_piece_hinged_on_one_node_is_not_load_bearing():
     assert attached_nodes(lat, ~broken)[[a, b]].all()  # still joined to the grips, via the hinge
     assert (V[inside] < 1e-20 * V.max()).all()
     assert bearing[~broken & ~inside].all()
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    boundary=st.sampled_from(["periodic", "free"]),
+    beta=st.sampled_from([0.0, 0.5, 1e3]),
+    fraction=st.floats(0.0, 0.9),
+    seed=st.integers(0, 2**16),
+)
+def test_stiffness_operator_is_the_matrix_in_extended_precision(boundary, beta, fraction, seed):
+    """The referee's bond-by-bond ``K x`` equals the assembled sparse matrix's, entry for entry."""
+    from qbm_env.elastic.referee import EXTENDED, extended_blocks
+    from qbm_env.elastic.stiffness import stiffness_operator
+
+    lat = build_lattice(9, 8, boundary)
+    rng = np.random.default_rng(seed)
+    intact = rng.random(lat.n_bonds) >= fraction
+    blocks = extended_blocks(lat, beta)
+    x = rng.standard_normal(2 * lat.n_nodes).astype(EXTENDED)
+    got = stiffness_operator(lat, blocks, intact)(x)
+    want = stiffness_matrix(lat, blocks, intact) @ x
+    assert got.dtype == EXTENDED
+    scale = float(np.abs(blocks).max() * np.abs(x).max())
+    assert float(np.abs(got - want).max()) <= 1e-17 * scale

@@ -95,7 +95,8 @@ def test_small_blocks_same_break_sequence_as_direct(monkeypatch, boundary, beta,
 )
 def test_referee_correction_equals_the_factorisation(monkeypatch, beta, boundary, reference):
     """The referee refined with the Woodbury update gives the factorised referee's energies,
-    on a crack with a piece cut loose (and mechanisms, beta = 0), without factorising: on
+    on a crack with a piece cut loose (and mechanisms, beta = 0), without factorising or
+    assembling a matrix: on
     the intact lattice of either boundary, and on a cracked reference (re-anchoring)."""
     lat = build_lattice(12, 10, boundary)
     cfg = QBMConfig(width=12, height=10, beta=beta, boundary=boundary)
@@ -121,7 +122,12 @@ def test_referee_correction_equals_the_factorisation(monkeypatch, beta, boundary
     def no_factorisation(*args, **kwargs):
         raise AssertionError("the referee factorised although the correction converged")
 
+    def no_matrix(*args, **kwargs):
+        raise AssertionError("the referee assembled a sparse stiffness matrix")
+
     monkeypatch.setattr(referee.spla, "splu", no_factorisation)
+    # residuals are formed bond by bond: no extended-precision matrix (GBs at 1024x1024)
+    monkeypatch.setattr(referee, "stiffness_matrix", no_matrix)
     got = referee.refined_energy(lat, cfg.ratio, solver.u_grip, ~broken, bonds, correction)
     assert np.abs(got - want).max() <= 1e-17 * want.max()
     assert np.all(got[lat.bonds[:, 0] == node] == 0)

@@ -7,10 +7,11 @@ depend on which solver ran, so every exact solver that asks it gets the same ans
 Everything is in the model's units (``alpha = 1``, ``beta = beta/alpha``, ``strain = 1``).
 The stiffness of the bonds still intact is factorised in double precision (SuperLU) on the
 nodes joined to a grip, and the solution is refined with residuals ``f - K u`` computed in
-``numpy.longdouble`` (x87 extended precision on x86_64: 64-bit mantissa), the correction
-solved with the double factorisation: classical mixed-precision iterative refinement, which
-converges to the solution of the stored system as long as its condition number times the
-double round-off is below 1. The bond energies are then formed from the refined
+``numpy.longdouble`` (x87 extended precision on x86_64: 64-bit mantissa) bond by bond
+(:func:`~qbm_env.elastic.stiffness.stiffness_operator`, no extended-precision matrix), the
+correction solved with the double factorisation: classical mixed-precision iterative
+refinement, which converges to the solution of the stored system as long as its condition
+number times the double round-off is below 1. The bond energies are then formed from the refined
 displacements in extended precision. With ``beta = 0`` the stiffness has floppy mechanisms
 (it is only semi-definite): the correction is then solved with ``K + shift I`` (iterated
 Tikhonov, as in :mod:`qbm_env.elastic.direct`), whose iterates stay in the range of ``K``
@@ -37,7 +38,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from qbm_env.elastic.direct import attached_nodes
-from qbm_env.elastic.stiffness import stiffness_matrix
+from qbm_env.elastic.stiffness import bond_blocks, stiffness_matrix, stiffness_operator
 from qbm_env.lattice import Lattice
 
 EXTENDED = np.longdouble
@@ -104,7 +105,9 @@ def refined_energy(
 
 
 def _refine(
-    f: np.ndarray, Kff: sp.csr_matrix, solve: Callable[[np.ndarray], np.ndarray]
+    f: np.ndarray,
+    Kff: Callable[[np.ndarray], np.ndarray],
+    solve: Callable[[np.ndarray], np.ndarray],
 ) -> tuple[np.ndarray, float]:
     """Mixed-precision refinement until the residual stops falling: ``(x, max |f - K x|)``."""
     x = np.zeros(len(f), dtype=EXTENDED)
@@ -112,7 +115,7 @@ def _refine(
     norm = np.inf
     for _ in range(_MAX_PASSES):
         x_new = x + solve(r.astype(np.float64)).astype(EXTENDED)
-        r_new = f - Kff @ x_new
+        r_new = f - Kff(x_new)
         norm_new = float(np.abs(r_new).max())
         if not norm_new < norm:
             break
@@ -127,16 +130,20 @@ def _refined_displacement(
     intact: np.ndarray,
     correction: Correction | None = None,
 ) -> np.ndarray:
-    blocks = extended_blocks(lattice, ratio)
-    K = stiffness_matrix(lattice, blocks, intact)
+    K = stiffness_operator(lattice, extended_blocks(lattice, ratio), intact)
     free_node = attached_nodes(lattice, intact) & (lattice.grip == 0)
     free = np.flatnonzero(np.repeat(free_node, 2))
     u = u_grip.astype(EXTENDED).ravel()
     u[free] = 0
     if not len(free):
         return u.reshape(-1, 2)
-    f = -(K @ u)[free]
-    Kff = K[free][:, free].tocsr()
+    f = -K(u)[free]
+
+    def Kff(x: np.ndarray) -> np.ndarray:  # the stiffness on the free dofs
+        full = np.zeros(len(u), dtype=EXTENDED)
+        full[free] = x
+        return K(full)[free]
+
     x: np.ndarray | None = None
     if correction is not None:
         x, norm = _refine(f, Kff, lambda r: correction(r, free))
@@ -144,7 +151,9 @@ def _refined_displacement(
         if not norm <= CONVERGED * scale:
             x = None  # the fast correction did not reach extended precision
     if x is None:
-        K64 = Kff.astype(np.float64).tocsc()
+        # the factorisation only preconditions the refinement of the extended system
+        K64 = stiffness_matrix(lattice, bond_blocks(lattice, 1.0, ratio), intact)
+        K64 = K64[free][:, free].tocsc()
         if ratio > 0:
             lu = spla.splu(K64, permc_spec="MMD_AT_PLUS_A")
         else:

@@ -9,6 +9,8 @@ stiffness (Hessian of ``E``) gets ``[[A, -A], [-A, A]]`` per intact bond.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import scipy.sparse as sp
 
@@ -45,6 +47,36 @@ def stiffness_matrix(lattice: Lattice, blocks: np.ndarray, intact: np.ndarray) -
     ).tocsr()
     K.sum_duplicates()
     return K
+
+
+def stiffness_operator(
+    lattice: Lattice, blocks: np.ndarray, intact: np.ndarray
+) -> Callable[[np.ndarray], np.ndarray]:
+    """``x -> K x`` for the bonds where ``intact`` is True, bond by bond, without the matrix.
+
+    ``x`` has one entry per dof (2 n_nodes) and the dtype of ``blocks``. The force of each
+    intact bond, ``A_b (x_i - x_j)``, is summed onto its two nodes in the order of
+    :attr:`~qbm_env.lattice.Lattice.node_bonds`. For the referee's extended precision: the
+    sparse matrix of :func:`stiffness_matrix` would be assembled from 16 entries a bond of
+    32 bytes each (about 1.5 GB at 1024 x 1024, several times that while it is sorted),
+    where this holds a few arrays of two numbers a bond.
+    """
+    incidence = lattice.node_bonds
+    bond = incidence.indices
+    start = incidence.indptr[:-1]
+    node = np.repeat(np.arange(lattice.n_nodes), np.diff(incidence.indptr))
+    sign = np.where(lattice.bonds[bond, 0] == node, 1, -1).astype(blocks.dtype)[:, None]
+    ends_i, ends_j = lattice.bonds[:, 0], lattice.bonds[:, 1]
+    broken = ~np.asarray(intact, dtype=bool)
+
+    def apply(x: np.ndarray) -> np.ndarray:
+        u = x.reshape(-1, 2)
+        d = u[ends_i] - u[ends_j]
+        force = np.einsum("bkl,bl->bk", blocks, d)
+        force[broken] = 0
+        return np.add.reduceat(sign * force[bond], start, axis=0).ravel()
+
+    return apply
 
 
 def grip_displacement(lattice: Lattice, config: QBMConfig) -> np.ndarray:
