@@ -9,14 +9,13 @@ lists them with the sizes measured against it):
   ``cg``: its matrix, preconditioner and work vectors;
 - ``woodbury`` and ``auto``: the Green's function of the intact lattice (the periodic table,
   counted twice for the run that builds it; above the table limit, the row-0 responses
-  solved on demand, counted twice for the copy made when their store grows; on the free
-  boundary, a factorisation and one response of the whole
+  solved on demand; on the free boundary, a factorisation and one response of the whole
   lattice for each node that joins the crack) and the dense update of the crack: the
-  tracked-node responses ``P`` (``16 T m`` bytes, counted twice for the copy made when it
-  grows) and the capacitance factor (``4 m^2`` bytes), for ``m`` crack variables and
-  ``T`` tracked nodes. ``auto`` re-anchors past ``max_variables`` variables: then the
-  update up to that size, a factorisation of the cracked lattice and the responses of the
-  next ``ANCHOR_VARIABLES`` variables' nodes.
+  tracked-node responses ``P`` (``16 T m`` bytes) and the capacitance factor (``4 m^2``
+  bytes), for ``m`` crack variables and ``T`` tracked nodes; plus the largest copy made
+  while a store grows (``P``'s, or that of the row-0 responses). ``auto`` re-anchors past
+  ``max_variables`` variables: then the update up to that size, a factorisation of the
+  cracked lattice and the responses of the next ``ANCHOR_VARIABLES`` variables' nodes.
 
 The crack itself is estimated from the extremal rule's bonds at breakdown (:func:`crack_bonds`),
 measured near the defaults; the estimate is therefore that of a typical realization,
@@ -80,9 +79,11 @@ def _factor_bytes(n_nodes: int) -> int:
     return int(FACTOR_BYTES_PER_NODE_LOG * n_nodes * math.log2(max(n_nodes, 2)))
 
 
-def _update_bytes(tracked: float, variables: float) -> int:
-    """``P`` (and its copy when it grows) and the capacitance factor."""
-    return int(2 * 16 * tracked * variables + 4 * variables**2)
+def _update_bytes(tracked: float, variables: float, store: float = 0.0) -> int:
+    """``P`` and the capacitance factor, and the largest copy made while a store grows:
+    ``P``'s own or, if larger, that of the column store of ``store`` bytes."""
+    P = 16 * tracked * variables
+    return int(P + max(P, store) + 4 * variables**2)
 
 
 def realization_bytes(config: QBMConfig) -> int:
@@ -99,12 +100,14 @@ def realization_bytes(config: QBMConfig) -> int:
         return total + _factor_bytes(n_nodes)
     response = 32 * n_nodes  # one source node's response over the whole lattice
     bonds = crack_bonds(config)
+    store = 0.0  # a column store that grows by copying (the row-0 responses on demand)
     if config.boundary == "periodic":
         table = green.table_bytes(config.width, config.height)
         if table <= green.TABLE_MAX_BYTES:
             total += 2 * table
-        else:  # half a response a column (the mirror symmetry), and the store's copy as it grows
-            total += 2 * int(COLUMN_FRACTION * config.width) * response // 2
+        else:  # half a response a column (the mirror symmetry)
+            store = int(COLUMN_FRACTION * config.width) * response / 2
+            total += int(store)
     else:
         sources = min(n_nodes, SOURCES_PER_BOND * bonds)
         total += _factor_bytes(n_nodes) + int(1.25 * sources * response)
@@ -112,9 +115,9 @@ def realization_bytes(config: QBMConfig) -> int:
     variables = per_bond * bonds
     limit = auto.default_max_variables(n_nodes) if config.solver == "auto" else math.inf
     if variables <= limit:
-        return total + _update_bytes(min(n_nodes, TRACKED_PER_BOND * bonds), variables)
+        return total + _update_bytes(min(n_nodes, TRACKED_PER_BOND * bonds), variables, store)
     # auto past its first switch point: the update up to there, then a factorisation
-    total += _update_bytes(min(n_nodes, TRACKED_PER_BOND * limit / per_bond), limit)
+    total += _update_bytes(min(n_nodes, TRACKED_PER_BOND * limit / per_bond), limit, store)
     total += _factor_bytes(n_nodes)
     ratio = config.beta / config.alpha
     if auto.REANCHOR_RATIOS[0] <= ratio <= auto.REANCHOR_RATIOS[1]:
