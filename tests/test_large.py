@@ -68,6 +68,25 @@ def test_block_cholesky_solves_across_blocks(monkeypatch):
     )
 
 
+def test_block_cholesky_solves_in_panels(monkeypatch):
+    """Several right-hand sides go through each block in panels of rows: same solution."""
+    monkeypatch.setattr(capacitance, "BLOCK", 64)
+    monkeypatch.setattr(capacitance, "PANEL_BYTES", 1)  # the smallest panels, 16 rows
+    assert capacitance._panel_rows(100) == 16
+    rng = np.random.default_rng(2)
+    n = 150
+    A = rng.standard_normal((n, n))
+    L = np.linalg.cholesky(A @ A.T + n * np.eye(n))
+    chol = capacitance.BlockCholesky()
+    for r in range(n):
+        chol.append(L[r, :r], L[r, r])
+    b = rng.standard_normal((n, 3))
+    np.testing.assert_allclose(chol.solve_lower(b), sla.solve_triangular(L, b, lower=True))
+    np.testing.assert_allclose(
+        chol.solve_lower(b[:100], 100), sla.solve_triangular(L[:100, :100], b[:100], lower=True)
+    )
+
+
 @pytest.mark.parametrize(
     ("boundary", "beta", "eta", "seed"),
     [("periodic", 0.5, 1.0, 0), ("periodic", 0.0, 0.5, 1), ("free", 5.0, 1.0, 2)],

@@ -16,6 +16,9 @@ import numpy as np
 import scipy.linalg.blas as blas
 
 BLOCK = 256
+# A product with a few columns (the two components of a break) reads its matrix once only
+# where a panel of it fits in the cache, so those go in panels of rows of about this size
+PANEL_BYTES = 2 << 20
 
 
 class BlockCholesky:
@@ -51,7 +54,10 @@ class BlockCholesky:
             h = min(BLOCK, n - lo)
             rhs = x[lo : lo + h]
             if lo:
-                rhs -= self._blocks[k][:h, :lo] @ x[:lo]
+                left = self._blocks[k][:h, :lo]
+                step = _panel_rows(lo) if x.ndim == 2 else h
+                for r in range(0, h, step):
+                    rhs[r : r + step] -= left[r : r + step] @ x[:lo]
             x[lo : lo + h] = self._solve_diagonal(k, rhs, False)
         return x
 
@@ -86,3 +92,17 @@ class BlockCholesky:
     def nbytes(self) -> int:
         """Bytes held by the blocks."""
         return sum(b.nbytes for b in self._blocks) + sum(d.nbytes for d in self._diag)
+
+
+def _panel_rows(width: int) -> int:
+    """Rows of a panel of ``width`` columns within ``PANEL_BYTES``: a power of two, 16 to BLOCK.
+
+    OpenBLAS multiplies a matrix larger than the cache by two columns in about the time of
+    two products by one (it packs the matrix); panels that fit take about one (measured:
+    256 x 5120 by 2 columns, 1019 us whole, 478 us in panels of 64 rows, 422 us for one
+    column).
+    """
+    rows = BLOCK
+    while rows > 16 and 8 * rows * width > PANEL_BYTES:
+        rows //= 2
+    return rows
