@@ -7,10 +7,10 @@ lists them with the sizes measured against it):
   lattice, the thresholds and the dynamics' state;
 - ``direct``: a sparse factorisation of the stiffness, whose fill grows as ``n log n``;
   ``cg``: its matrix, preconditioner and work vectors;
-- ``woodbury`` and ``auto``: the Green's function of the intact lattice (the periodic table,
-  counted twice for the run that builds it; above the table limit, the row-0 responses
-  solved on demand; on the free boundary, a factorisation and one response of the whole
-  lattice for each node that joins the crack) and the dense update of the crack: the
+- ``woodbury`` and ``auto``: the Green's function of the intact lattice (the periodic table;
+  above the table limit, the row-0 responses solved on demand; on the free boundary, a
+  factorisation and one response of the whole lattice for each node that joins the crack)
+  and the dense update of the crack: the
   tracked-node responses ``P`` (``16 T m`` bytes) and the capacitance factor (``4 m^2``
   bytes), for ``m`` crack variables and ``T`` tracked nodes; plus the largest copy made
   while a store grows (``P``'s, or that of the row-0 responses). ``auto`` re-anchors past
@@ -104,7 +104,7 @@ def realization_bytes(config: QBMConfig) -> int:
     if config.boundary == "periodic":
         table = green.table_bytes(config.width, config.height)
         if table <= green.TABLE_MAX_BYTES:
-            total += 2 * table
+            total += table
         else:  # half a response a column (the mirror symmetry)
             store = int(COLUMN_FRACTION * config.width) * response / 2
             total += int(store)

@@ -38,7 +38,7 @@ def test_crack_bonds_follow_the_table_and_fall_with_eta():
 def test_fast_solver_counts_its_table_or_its_responses():
     periodic = realization_bytes(BASE)
     table = green.table_bytes(128, 128)
-    assert periodic > 2 * table  # the table, twice for the run that builds it, and the crack
+    assert periodic > table  # the table and the crack
     # the free boundary keeps a response of the whole lattice per crack node: at 256 x 256
     # it needs several times the periodic lattice's table and crack
     free, per = (realization_bytes(BASE.replace(width=256, height=256, boundary=b))
