@@ -10,10 +10,10 @@ lists them with the sizes measured against it):
 - ``woodbury`` and ``auto``: the Green's function of the intact lattice (the periodic table;
   above the table limit, the row-0 responses solved on demand; on the free boundary, a
   factorisation and one response of the whole lattice for each node that joins the crack)
-  and the dense update of the crack: the
-  tracked-node responses ``P`` (``16 T m`` bytes) and the capacitance factor (``4 m^2``
-  bytes), for ``m`` crack variables and ``T`` tracked nodes; plus the largest copy made
-  while a store grows (``P``'s, or that of the row-0 responses). ``auto`` re-anchors past
+  and the dense update of the crack: the tracked-node responses ``P`` (``16 T m`` bytes)
+  and the capacitance factor (``4 m^2`` bytes), for ``m`` crack variables and ``T``
+  tracked nodes; plus the largest copy made while a store grows (``P``'s, or that of the
+  row-0 responses). ``auto`` re-anchors past
   ``max_variables`` variables: then the update up to that size, a factorisation of the
   cracked lattice and the responses of the next ``ANCHOR_VARIABLES`` variables' nodes.
 
@@ -48,6 +48,9 @@ DENSE_CRACK_FRACTION = 0.65
 #: Tracked nodes per broken bond, and crack nodes (sources of a response) per broken bond.
 TRACKED_PER_BOND = 1.43
 SOURCES_PER_BOND = 0.83
+#: The free boundary's response store, grown by half at a time, peaks at this times its
+#: responses (measured at 64 x 64 to 192 x 192).
+STORE_PEAK = 1.25
 #: Row-0 responses solved on demand, as a fraction of the width (93 of 512 and 161 of 1024
 #: measured).
 COLUMN_FRACTION = 0.17
@@ -110,7 +113,7 @@ def realization_bytes(config: QBMConfig) -> int:
             total += int(store)
     else:
         sources = min(n_nodes, SOURCES_PER_BOND * bonds)
-        total += _factor_bytes(n_nodes) + int(1.25 * sources * response)
+        total += _factor_bytes(n_nodes) + int(STORE_PEAK * sources * response)
     per_bond = 1 if config.beta == 0 else 2
     variables = per_bond * bonds
     limit = auto.default_max_variables(n_nodes) if config.solver == "auto" else math.inf
@@ -123,7 +126,7 @@ def realization_bytes(config: QBMConfig) -> int:
     if auto.REANCHOR_RATIOS[0] <= ratio <= auto.REANCHOR_RATIOS[1]:
         anchored = auto.ANCHOR_VARIABLES
         sources = min(n_nodes, SOURCES_PER_BOND * anchored / per_bond)
-        total += int(1.25 * sources * response)
+        total += int(STORE_PEAK * sources * response)
         total += _update_bytes(min(n_nodes, TRACKED_PER_BOND * bonds), anchored)
     return total
 

@@ -11,8 +11,8 @@ nodes joined to a grip, and the solution is refined with residuals ``f - K u`` c
 (:func:`~qbm_env.elastic.stiffness.stiffness_operator`, no extended-precision matrix), the
 correction solved with the double factorisation: classical mixed-precision iterative
 refinement, which converges to the solution of the stored system as long as its condition
-number times the double round-off is below 1. The bond energies are then formed from the refined
-displacements in extended precision. With ``beta = 0`` the stiffness has floppy mechanisms
+number times the double round-off is below 1. The bond energies are then formed from the
+refined displacements in extended precision. With ``beta = 0`` the stiffness has floppy mechanisms
 (it is only semi-definite): the correction is then solved with ``K + shift I`` (iterated
 Tikhonov, as in :mod:`qbm_env.elastic.direct`), whose iterates stay in the range of ``K``
 and converge to the minimum-norm solution; mechanisms stretch no intact bond, so the
