@@ -12,10 +12,10 @@ lists them with the sizes measured against it):
   factorisation and one response of the whole lattice for each node that joins the crack)
   and the dense update of the crack: the tracked-node responses ``P`` (``16 T m`` bytes)
   and the capacitance factor (``4 m^2`` bytes), for ``m`` crack variables and ``T``
-  tracked nodes; plus the largest copy made while a store grows (``P``'s, or that of the
-  row-0 responses). ``auto`` re-anchors past
-  ``max_variables`` variables: then the update up to that size, a factorisation of the
-  cracked lattice and the responses of the next ``ANCHOR_VARIABLES`` variables' nodes.
+  tracked nodes; plus the copy of the row-0 responses made while their store grows.
+  ``auto`` re-anchors past ``max_variables`` variables: then the update up to that size, a
+  factorisation of the cracked lattice and the responses of the next ``ANCHOR_VARIABLES``
+  variables' nodes.
 
 The crack itself is estimated from the extremal rule's bonds at breakdown (:func:`crack_bonds`),
 measured near the defaults; the estimate is therefore that of a typical realization,
@@ -83,10 +83,9 @@ def _factor_bytes(n_nodes: int) -> int:
 
 
 def _update_bytes(tracked: float, variables: float, store: float = 0.0) -> int:
-    """``P`` and the capacitance factor, and the largest copy made while a store grows:
-    ``P``'s own or, if larger, that of the column store of ``store`` bytes."""
-    P = 16 * tracked * variables
-    return int(P + max(P, store) + 4 * variables**2)
+    """``P`` and the capacitance factor, and the copy of a column store of ``store`` bytes
+    made while it grows (``P`` grows by chunks, without a copy of itself)."""
+    return int(16 * tracked * variables + store + 4 * variables**2)
 
 
 def realization_bytes(config: QBMConfig) -> int:

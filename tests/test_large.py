@@ -9,7 +9,7 @@ import scipy.linalg as sla
 
 from qbm_env.config import QBMConfig
 from qbm_env.dynamics import Simulation
-from qbm_env.elastic import capacitance, referee
+from qbm_env.elastic import capacitance, referee, woodbury
 from qbm_env.elastic import green as gr
 from qbm_env.elastic.bloch import BlochSolver
 from qbm_env.elastic.direct import DirectSolver
@@ -93,8 +93,10 @@ def test_block_cholesky_solves_in_panels(monkeypatch):
 )
 def test_small_blocks_same_break_sequence_as_direct(monkeypatch, boundary, beta, eta, seed):
     """Woodbury with a capacitance factor of many tiny blocks (and dropped pivots, beta = 0)
-    breaks the direct solver's bonds, bond for bond."""
+    and its tracked responses in chunks of 16 rows breaks the direct solver's bonds, bond for
+    bond."""
     monkeypatch.setattr(capacitance, "BLOCK", 5)
+    monkeypatch.setattr(woodbury, "P_CHUNK_ROWS", 16)
     cfg = QBMConfig(width=14, height=12, boundary=boundary, beta=beta, eta=eta)
     fast = Simulation(cfg.replace(solver="woodbury"), seed=seed).run()
     ref = Simulation(cfg.replace(solver="direct"), seed=seed).run()

@@ -43,6 +43,7 @@ cracked reference) is :mod:`qbm_env.elastic.green`.
 from __future__ import annotations
 
 import contextlib
+from collections.abc import Iterator
 from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
@@ -59,6 +60,9 @@ if TYPE_CHECKING:
 PIVOT_TOL = 1e-11
 # the tracked-displacement product runs on every BLAS thread above this size of P
 THREADED_GEMV_BYTES = 64 << 20
+# P is held in chunks of this many rows, so that it grows by a chunk (and its columns a chunk
+# at a time), never by a copy of the whole of it (1.5 GB at 1024x1024)
+P_CHUNK_ROWS = 1024
 # Dropped pivots above this (relative) are not plainly round-off: the solver then cannot
 # bound its error, and says so (energy_error() -> UNBOUNDED_ERROR; auto hands over to direct)
 ROUNDOFF_PIVOT = 1e-14
@@ -113,7 +117,8 @@ class WoodburySolver(ElasticSolver):
         self._var_e = np.zeros((cap, 2))
         self._var_d0 = np.zeros(cap)
         self._m = 0
-        self._P = np.zeros((128, cap))
+        # chunks of P_CHUNK_ROWS rows (the first one may have fewer), cap columns each
+        self._P: list[np.ndarray] = []
         self._chol = BlockCholesky()  # the Cholesky factor of M on the kept variables
         self._y = np.zeros(cap)
         self._w: np.ndarray | None = np.zeros(0)
@@ -235,7 +240,13 @@ class WoodburySolver(ElasticSolver):
                 # on one, at a load average of 5)
                 big = 16 * T * self._m > THREADED_GEMV_BYTES
                 with contextlib.nullcontext() if big else single_threaded_blas():
-                    U += (self._P[: 2 * T, : self._m] @ w).reshape(T, 2)
+                    if len(self._P) == 1:
+                        Pw = self._P[0][: 2 * T, : self._m] @ w
+                    else:
+                        Pw = np.empty(2 * T)
+                        for lo, hi, chunk in self._P_chunks(0, 2 * T):
+                            Pw[lo:hi] = chunk[: hi - lo, : self._m] @ w
+                U += Pw.reshape(T, 2)
             self._U = U
         return self._U
 
@@ -281,7 +292,12 @@ class WoodburySolver(ElasticSolver):
             self._chol.append(row, piv)
             self._y[n] = (float(d0[a]) - float(row @ self._y[:n])) / piv
             T = self._n_tracked
-            self._P[: 2 * T, n] = cols[a].ravel()
+            column = cols[a].ravel()
+            if len(self._P) == 1:
+                self._P[0][: 2 * T, n] = column
+            else:
+                for lo, hi, chunk in self._P_chunks(0, 2 * T):
+                    chunk[: hi - lo, n] = column[lo:hi]
             self._var_i[n], self._var_j[n] = i, j
             self._var_ri[n], self._var_rj[n] = ri, rj
             self._var_e[n] = e[a]
@@ -298,14 +314,18 @@ class WoodburySolver(ElasticSolver):
         T = self._n_tracked
         T2 = T + len(new)
         if T2 > len(self._nodes):
-            cap = max(T2, 2 * len(self._nodes))
-            grown = np.zeros(cap, dtype=np.int64)
-            grown[:T] = self._nodes[:T]
-            self._nodes = grown
-        if 2 * T2 > self._P.shape[0]:
-            P = np.zeros((max(2 * T2, 2 * self._P.shape[0]), self._P.shape[1]))
-            P[: 2 * T, : self._m] = self._P[: 2 * T, : self._m]
-            self._P = P
+            grown_nodes = np.zeros(max(T2, 2 * len(self._nodes)), dtype=np.int64)
+            grown_nodes[:T] = self._nodes[:T]
+            self._nodes = grown_nodes
+        cap = len(self._var_i)
+        first = self._P[0] if self._P else np.zeros((0, cap))
+        if len(first) < 2 * T2 and len(first) < P_CHUNK_ROWS:
+            # the first chunk grows by doubling up to P_CHUNK_ROWS rows: small runs stay small
+            grown = np.zeros((min(P_CHUNK_ROWS, max(2 * T2, 2 * len(first), 128)), cap))
+            grown[: 2 * T, : self._m] = first[: 2 * T, : self._m]
+            self._P[:1] = [grown]
+        while len(self._P) * P_CHUNK_ROWS < 2 * T2:
+            self._P.append(np.zeros((P_CHUNK_ROWS, cap)))
         self._nodes[T:T2] = new
         self._row[new] = np.arange(T, T2)
         m = self._m
@@ -315,7 +335,13 @@ class WoodburySolver(ElasticSolver):
             gj = self.green.pairs(p, np.tile(self._var_j[:m], len(new)))
             g = (gi - gj).reshape(len(new), m, 2, 2)
             rows = np.einsum("tvab,vb->tav", g, self._var_e[:m])
-            self._P[2 * T : 2 * T2, :m] = rows.reshape(2 * len(new), m)
+            rows = rows.reshape(2 * len(new), m)
+            if len(self._P) == 1:
+                self._P[0][2 * T : 2 * T2, :m] = rows
+            else:
+                for lo, hi, chunk in self._P_chunks(2 * T, 2 * T2):
+                    start = lo % P_CHUNK_ROWS
+                    chunk[start : start + hi - lo, :m] = rows[lo - 2 * T : hi - 2 * T]
         self._n_tracked = T2
         self._U = None
 
@@ -332,8 +358,20 @@ class WoodburySolver(ElasticSolver):
         e = np.zeros((new_cap, 2))
         e[:cap] = self._var_e
         self._var_e = e
-        # copy only the filled block: the rest of a fresh np.zeros is never touched
-        rows = 2 * self._n_tracked
-        P = np.zeros((self._P.shape[0], new_cap))
-        P[:rows, : self._m] = self._P[:rows, : self._m]
-        self._P = P
+        # a chunk at a time, copying only its filled block: the rest of a fresh np.zeros is
+        # never touched
+        for k, chunk in enumerate(self._P):
+            grown = np.zeros((len(chunk), new_cap))
+            used = min(len(chunk), max(0, 2 * self._n_tracked - k * P_CHUNK_ROWS))
+            grown[:used, : self._m] = chunk[:used, : self._m]
+            self._P[k] = grown
+
+    def _P_chunks(self, start: int, stop: int) -> Iterator[tuple[int, int, np.ndarray]]:
+        """``(lo, hi, chunk)`` for the rows ``start .. stop`` of ``P``: rows ``lo .. hi`` of
+        ``P`` are the rows from ``lo % P_CHUNK_ROWS`` on of ``chunk``, one chunk at a time."""
+        lo = start
+        while lo < stop:
+            k = lo // P_CHUNK_ROWS
+            hi = min(stop, (k + 1) * P_CHUNK_ROWS)
+            yield lo, hi, self._P[k]
+            lo = hi
