@@ -474,12 +474,26 @@ def _stop_pool(pool: ProcessPoolExecutor) -> None:
         if proc.is_alive():
             proc.terminate()
     for proc in processes:
-        proc.join(timeout=5)
+        _await_exit(proc, 5.0)
         if proc.is_alive():  # SIGTERM not acted on in time (seen on a saturated machine)
             proc.kill()
-            proc.join(timeout=5)
+            _await_exit(proc, 5.0)
     if results is not None and not any(proc.is_alive() for proc in processes):
         results._writer.close()
+
+
+def _await_exit(proc: multiprocessing.process.BaseProcess, timeout: float) -> None:
+    """Join ``proc``, and wait until it is seen to have ended (or ``timeout`` passes).
+
+    The pool's manager thread reaps a worker that ends as well: when both wait for it at
+    once, its ``waitpid`` wins, ours fails and ``join`` returns while ``is_alive()`` still
+    says True, until that thread has recorded the exit a moment later (about one stop in
+    ten showed a worker "alive" that way, and the result pipe was then left open).
+    """
+    deadline = time.monotonic() + timeout
+    proc.join(timeout)
+    while proc.is_alive() and time.monotonic() < deadline:
+        time.sleep(0.01)
 
 
 @contextlib.contextmanager
