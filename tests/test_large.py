@@ -47,16 +47,24 @@ def test_bloch_responses_equal_the_factorisation(width, height, beta):
         BlochSolver(build_lattice(width, height, "free"), 1.0, beta)
 
 
-def test_block_cholesky_solves_across_blocks(monkeypatch):
-    """Triangular solves with the blocked factor equal dense ones, on every block layout."""
-    monkeypatch.setattr(capacitance, "BLOCK", 3)
-    rng = np.random.default_rng(1)
-    n = 11
+def _blocked_factor(
+    rng: np.random.Generator, n: int
+) -> tuple[np.ndarray, capacitance.BlockCholesky]:
+    """A random dense Cholesky factor and the blocked one grown from it row by row."""
     A = rng.standard_normal((n, n))
     L = np.linalg.cholesky(A @ A.T + n * np.eye(n))
     chol = capacitance.BlockCholesky()
     for r in range(n):
         chol.append(L[r, :r], L[r, r])
+    return L, chol
+
+
+def test_block_cholesky_solves_across_blocks(monkeypatch):
+    """Triangular solves with the blocked factor equal dense ones, on every block layout."""
+    monkeypatch.setattr(capacitance, "BLOCK", 3)
+    rng = np.random.default_rng(1)
+    n = 11
+    L, chol = _blocked_factor(rng, n)
     b = rng.standard_normal((n, 2))
     np.testing.assert_allclose(chol.solve_lower(b), sla.solve_triangular(L, b, lower=True))
     np.testing.assert_allclose(
@@ -75,11 +83,7 @@ def test_block_cholesky_solves_in_panels(monkeypatch):
     assert capacitance._panel_rows(100) == 16
     rng = np.random.default_rng(2)
     n = 150
-    A = rng.standard_normal((n, n))
-    L = np.linalg.cholesky(A @ A.T + n * np.eye(n))
-    chol = capacitance.BlockCholesky()
-    for r in range(n):
-        chol.append(L[r, :r], L[r, r])
+    L, chol = _blocked_factor(rng, n)
     b = rng.standard_normal((n, 3))
     np.testing.assert_allclose(chol.solve_lower(b), sla.solve_triangular(L, b, lower=True))
     np.testing.assert_allclose(
