@@ -59,36 +59,22 @@ def _blocked_factor(
     return L, chol
 
 
-def test_block_cholesky_solves_across_blocks(monkeypatch):
-    """Triangular solves with the blocked factor equal dense ones, on every block layout."""
-    monkeypatch.setattr(capacitance, "BLOCK", 3)
-    rng = np.random.default_rng(1)
-    n = 11
-    L, chol = _blocked_factor(rng, n)
-    b = rng.standard_normal((n, 2))
-    np.testing.assert_allclose(chol.solve_lower(b), sla.solve_triangular(L, b, lower=True))
-    np.testing.assert_allclose(
-        chol.solve_upper(b[:, 0]), sla.solve_triangular(L.T, b[:, 0], lower=False)
-    )
-    # a leading part of the factor
-    np.testing.assert_allclose(
-        chol.solve_lower(b[:7], 7), sla.solve_triangular(L[:7, :7], b[:7], lower=True)
-    )
-
-
-def test_block_cholesky_solves_in_panels(monkeypatch):
-    """Several right-hand sides go through each block in panels of rows: same solution."""
-    monkeypatch.setattr(capacitance, "BLOCK", 64)
-    monkeypatch.setattr(capacitance, "PANEL_BYTES", 1)  # the smallest panels, 16 rows
-    assert capacitance._panel_rows(100) == 16
-    rng = np.random.default_rng(2)
-    n = 150
+@pytest.mark.parametrize(("block", "n", "lead"), [(3, 11, 7), (64, 150, 100)])
+def test_block_cholesky_solves_across_blocks(monkeypatch, block, n, lead):
+    """Triangular solves with the blocked factor equal dense ones, on every block layout, for
+    one right-hand side and for several (which go through each block one after the other)."""
+    monkeypatch.setattr(capacitance, "BLOCK", block)
+    rng = np.random.default_rng(n)
     L, chol = _blocked_factor(rng, n)
     b = rng.standard_normal((n, 3))
-    np.testing.assert_allclose(chol.solve_lower(b), sla.solve_triangular(L, b, lower=True))
-    np.testing.assert_allclose(
-        chol.solve_lower(b[:100], 100), sla.solve_triangular(L[:100, :100], b[:100], lower=True)
-    )
+    for rhs in (b, b[:, 0]):
+        np.testing.assert_allclose(chol.solve_lower(rhs), sla.solve_triangular(L, rhs, lower=True))
+        np.testing.assert_allclose(chol.solve_upper(rhs), sla.solve_triangular(L.T, rhs))
+        # a leading part of the factor
+        np.testing.assert_allclose(
+            chol.solve_lower(rhs[:lead], lead),
+            sla.solve_triangular(L[:lead, :lead], rhs[:lead], lower=True),
+        )
 
 
 @pytest.mark.parametrize(

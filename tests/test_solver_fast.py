@@ -248,6 +248,33 @@ def test_factor_green_equals_periodic_table():
     np.testing.assert_allclose(a, table.pairs(q.ravel(), p.ravel()).transpose(0, 2, 1), atol=1e-14)
 
 
+@pytest.mark.parametrize("kind", ["table", "factor", "lazy", "free"])
+def test_single_node_forms_equal_pairs(kind, monkeypatch):
+    """from_source (one source, every target) and to_target (one target, every source) are
+    pairs() with the single node repeated, for sources and targets in even and odd rows."""
+    boundary = "free" if kind == "free" else "periodic"
+    lat = build_lattice(9, 8, boundary)
+    cfg = QBMConfig(width=9, height=8, boundary=boundary)
+    if kind == "table":
+        green = gr.green_for(lat, cfg)
+        assert isinstance(green, gr.PeriodicGreen)
+    elif kind == "lazy":
+        green = _lazy_green(lat, cfg, monkeypatch)
+    else:
+        green = gr.FactorGreen(lat, 1.0, cfg.ratio)
+    every = np.arange(lat.n_nodes)
+    scale = np.abs(green.pairs(every, every)).max()
+    for node in (0, 4, 9, 13, 30, 44, lat.n_nodes - 1):
+        one = np.full(lat.n_nodes, node)
+        np.testing.assert_allclose(
+            green.from_source(every, node), green.pairs(every, one), rtol=0, atol=1e-15 * scale
+        )
+        # by the symmetry of G when the table reads it: round-off apart
+        np.testing.assert_allclose(
+            green.to_target(node, every), green.pairs(one, every), rtol=0, atol=1e-13 * scale
+        )
+
+
 @pytest.mark.parametrize(
     "boundary, green_class, seed",
     [("free", gr.FactorGreen, 3), ("periodic", gr.LazyPeriodicGreen, 4)],

@@ -88,6 +88,10 @@ class Green:
         """``pairs(p, [q] * len(p))``."""
         return self.pairs(p, np.full(len(p), q, dtype=np.int64))
 
+    def to_target(self, p: int, q: np.ndarray) -> np.ndarray:
+        """``pairs([p] * len(q), q)``: the displacement of the one node ``p`` under each source."""
+        return self.pairs(np.full(len(q), p, dtype=np.int64), q)
+
     def intact_displacement(self, u_grip: np.ndarray) -> np.ndarray:
         """The intact equilibrium ``u0`` (n_nodes, 2) for the prescribed grip displacement."""
         raise NotImplementedError
@@ -289,6 +293,9 @@ class PeriodicGreen(Green):
         self.height = lattice.height
         self.n_nodes = lattice.n_nodes
         self.table = np.asarray(table)  # plain view: memmap indexing has extra overhead
+        # node (r, c) -> (r, W - 1 - c): the glide's mirror of the columns
+        node = np.arange(lattice.n_nodes)
+        self._mirror = node + (self.width - 1) - 2 * (node % self.width)
         self._lattice = lattice
         self._K = stiffness
 
@@ -306,13 +313,20 @@ class PeriodicGreen(Green):
     def from_source(self, p: np.ndarray, q: int) -> np.ndarray:
         W = self.width
         rq, cq = divmod(int(q), W)
-        rp, cp = np.divmod(p, W)
+        # node p shifted by -rq rows: ((rp - rq) mod H) W + cp
+        shifted = np.subtract(p, rq * W)
+        shifted %= self.n_nodes
         if rq & 1:
-            out = self.table[W - 1 - cq, ((rp - rq) % self.height) * W + (W - 1 - cp)]
+            out = self.table[W - 1 - cq, self._mirror[shifted]]
             out[:, 0, 1] *= -1.0
             out[:, 1, 0] *= -1.0
             return out
-        return self.table[cq, ((rp - rq) % self.height) * W + cp]
+        return self.table[cq, shifted]
+
+    def to_target(self, p: int, q: np.ndarray) -> np.ndarray:
+        # G is symmetric, G(p, q) = G(q, p)^T: one row-0 source for every q, read as a
+        # source (a quarter of the index arithmetic of pairs, and one slab of the table)
+        return self.from_source(q, p).transpose(0, 2, 1)
 
     def intact_displacement(self, u_grip: np.ndarray) -> np.ndarray:
         # u0 = G f with f = -K_fg u_g. The grips are invariant under the two-row shift, so

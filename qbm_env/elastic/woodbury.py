@@ -330,12 +330,13 @@ class WoodburySolver(ElasticSolver):
         self._row[new] = np.arange(T, T2)
         m = self._m
         if m:
-            p = np.repeat(new, m)
-            gi = self.green.pairs(p, np.tile(self._var_i[:m], len(new)))
-            gj = self.green.pairs(p, np.tile(self._var_j[:m], len(new)))
-            g = (gi - gj).reshape(len(new), m, 2, 2)
-            rows = np.einsum("tvab,vb->tav", g, self._var_e[:m])
-            rows = rows.reshape(2 * len(new), m)
+            vi, vj, e = self._var_i[:m], self._var_j[:m], self._var_e[:m]
+            rows = np.empty((2 * len(new), m))
+            for k, t in enumerate(new.tolist()):
+                # g[v, a, b]: displacement a of node t under a unit force b on i_v minus j_v
+                g = self.green.to_target(t, vi) - self.green.to_target(t, vj)
+                for a in range(2):
+                    rows[2 * k + a] = g[:, a, 0] * e[:, 0] + g[:, a, 1] * e[:, 1]
             if len(self._P) == 1:
                 self._P[0][2 * T : 2 * T2, :m] = rows
             else:
