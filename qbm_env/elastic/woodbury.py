@@ -150,11 +150,12 @@ class WoodburySolver(ElasticSolver):
 
     def unit_energy(self, bonds: np.ndarray) -> np.ndarray:
         bonds = np.asarray(bonds, dtype=np.int64)
-        ends = self.lattice.bonds[bonds]
+        ends = np.take(self.lattice.bonds, bonds, axis=0)
         self._track(ends.ravel())
         U = self._displacement_tracked()
-        d = U[self._row[ends[:, 0]]] - U[self._row[ends[:, 1]]]
-        r = self.lattice.unit[bonds]
+        rows = np.take(self._row, ends)
+        d = np.take(U, rows[:, 0], axis=0) - np.take(U, rows[:, 1], axis=0)
+        r = np.take(self.lattice.unit, bonds, axis=0)
         along = d[:, 0] * r[:, 0] + d[:, 1] * r[:, 1]
         V = self.alpha * along**2
         if self.beta:
@@ -231,7 +232,7 @@ class WoodburySolver(ElasticSolver):
         T = self._n_tracked
         if self._U is None or len(self._U) != T:
             w = self._solve_w()
-            U = self.u0[self._nodes[:T]].copy()
+            U = np.take(self.u0, self._nodes[:T], axis=0)
             if self._m:
                 # one BLAS thread for small P: a threaded gemv on a busy 2-core machine is
                 # several times slower at 64x64-128x128 (and 20% faster than einsum's loop,
@@ -265,7 +266,8 @@ class WoodburySolver(ElasticSolver):
         k = len(e)
         # columns of H = B G B^T of the new variables against the kept ones, (m, k)
         ri_kept, rj_kept = self._var_ri[:m], self._var_rj[:m]
-        h = np.einsum("kvc,vc->vk", cols[:, ri_kept] - cols[:, rj_kept], self._var_e[:m])
+        g = np.take(cols, ri_kept, axis=1) - np.take(cols, rj_kept, axis=1)
+        h = np.einsum("kvc,vc->vk", g, self._var_e[:m])
         x = self._chol.solve_lower(-h) if m else np.zeros((0, k))
         # couplings among the new components: hh[a, b] = e_a . (col_b[i] - col_b[j])
         hh = np.einsum("ka,la->kl", e, cols[:, ri] - cols[:, rj])
