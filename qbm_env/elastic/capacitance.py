@@ -44,7 +44,7 @@ class BlockCholesky:
 
         Several right-hand sides go through each block together, one matrix-vector product
         each: OpenBLAS's matrix product with two or three columns takes up to three times as
-        long as that many products with one (measured, docs/benchmarks.md), and the second
+        long as that many products with one (measured, docs/solvers.md), and the second
         product finds the block in the cache.
         """
         n = self.n if n is None else n
