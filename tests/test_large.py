@@ -59,11 +59,16 @@ def _blocked_factor(
     return L, chol
 
 
-@pytest.mark.parametrize(("block", "n", "lead"), [(3, 11, 7), (64, 150, 100)])
-def test_block_cholesky_solves_across_blocks(monkeypatch, block, n, lead):
-    """Triangular solves with the blocked factor equal dense ones, on every block layout, for
-    one right-hand side and for several (which go through each block one after the other)."""
+@pytest.mark.parametrize(
+    ("block", "packed", "n", "lead"),
+    [(3, 0, 11, 7), (3, 6, 11, 7), (64, 0, 150, 100), (64, 128, 150, 100), (64, 1024, 150, 100)],
+)
+def test_block_cholesky_solves_across_blocks(monkeypatch, block, packed, n, lead):
+    """Triangular solves with the factor equal dense ones, packed, in blocks of every layout
+    and moved from the one to the other on the way, for one right-hand side and for several
+    (which go through each block one after the other)."""
     monkeypatch.setattr(capacitance, "BLOCK", block)
+    monkeypatch.setattr(capacitance, "PACKED_ROWS", packed)
     rng = np.random.default_rng(n)
     L, chol = _blocked_factor(rng, n)
     b = rng.standard_normal((n, 3))
@@ -82,10 +87,11 @@ def test_block_cholesky_solves_across_blocks(monkeypatch, block, n, lead):
     [("periodic", 0.5, 1.0, 0), ("periodic", 0.0, 0.5, 1), ("free", 5.0, 1.0, 2)],
 )
 def test_small_blocks_same_break_sequence_as_direct(monkeypatch, boundary, beta, eta, seed):
-    """Woodbury with a capacitance factor of many tiny blocks (and dropped pivots, beta = 0)
-    and its tracked responses in chunks of 16 rows breaks the direct solver's bonds, bond for
-    bond."""
+    """Woodbury with a capacitance factor packed for 12 rows, then in many tiny blocks (and
+    dropped pivots, beta = 0), and its tracked responses in chunks of 16 rows breaks the
+    direct solver's bonds, bond for bond."""
     monkeypatch.setattr(capacitance, "BLOCK", 5)
+    monkeypatch.setattr(capacitance, "PACKED_ROWS", 12)
     monkeypatch.setattr(woodbury, "P_CHUNK_ROWS", 16)
     cfg = QBMConfig(width=14, height=12, boundary=boundary, beta=beta, eta=eta)
     fast = Simulation(cfg.replace(solver="woodbury"), seed=seed).run()

@@ -33,7 +33,6 @@ import ctypes
 import functools
 import threading
 import time
-from collections.abc import Iterator
 
 import numpy as np
 import scipy.sparse as sp
@@ -140,31 +139,44 @@ _blas_users = 0
 _blas_saved: list[tuple[object, int]] = []
 
 
-@contextlib.contextmanager
-def single_threaded_blas() -> Iterator[None]:
+class _SingleThreadedBlas:
+    """The context manager of :func:`single_threaded_blas` (stateless: the count is global)."""
+
+    __slots__ = ()
+
+    def __enter__(self) -> None:
+        global _blas_users
+        with _BLAS_LOCK:
+            if _blas_users == 0:
+                _blas_saved.clear()
+                for set_fn, get_fn in _openblas_thread_controls():
+                    _blas_saved.append((set_fn, int(get_fn())))  # type: ignore[operator]
+                    set_fn(1)  # type: ignore[operator]
+            _blas_users += 1
+
+    def __exit__(self, *exc: object) -> None:
+        global _blas_users
+        with _BLAS_LOCK:
+            _blas_users -= 1
+            if _blas_users == 0:
+                for set_fn, n in _blas_saved:
+                    set_fn(n)  # type: ignore[operator]
+
+
+_SINGLE_THREADED_BLAS = _SingleThreadedBlas()
+
+
+def single_threaded_blas() -> contextlib.AbstractContextManager[None]:
     """Run BLAS on one thread inside the block, then restore the previous thread count.
 
     SuperLU's supernodal solves and numpy's gemv call multithreaded OpenBLAS; on a busy
     2-core machine its threads spin against the other jobs (building the 128x128 table took
     41 s against 8.5 s single-threaded, measured). The setting is process-wide, so nested
     and concurrent blocks share one save/restore (the count of users in ``_blas_users``).
+    A plain class, not a generator: the solver enters it at every step (2.7 us against
+    4.0 us a block, measured).
     """
-    global _blas_users
-    with _BLAS_LOCK:
-        if _blas_users == 0:
-            _blas_saved.clear()
-            for set_fn, get_fn in _openblas_thread_controls():
-                _blas_saved.append((set_fn, int(get_fn())))  # type: ignore[operator]
-                set_fn(1)  # type: ignore[operator]
-        _blas_users += 1
-    try:
-        yield
-    finally:
-        with _BLAS_LOCK:
-            _blas_users -= 1
-            if _blas_users == 0:
-                for set_fn, n in _blas_saved:
-                    set_fn(n)  # type: ignore[operator]
+    return _SINGLE_THREADED_BLAS
 
 
 def _free_stiffness(

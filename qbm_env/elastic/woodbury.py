@@ -43,6 +43,7 @@ cracked reference) is :mod:`qbm_env.elastic.green`.
 from __future__ import annotations
 
 import contextlib
+import math
 from collections.abc import Iterator
 from typing import TYPE_CHECKING, ClassVar
 
@@ -116,6 +117,12 @@ class WoodburySolver(ElasticSolver):
         self._var_rj = np.zeros(cap, dtype=np.int64)
         self._var_e = np.zeros((cap, 2))
         self._var_d0 = np.zeros(cap)
+        # the distinct nodes of the broken bonds, and the slots of var_i, var_j among them
+        self._crack_slot = np.full(n, -1, dtype=np.int64)
+        self._crack_nodes = np.zeros(64, dtype=np.int64)
+        self._n_crack = 0
+        self._var_ci = np.zeros(cap, dtype=np.int64)
+        self._var_cj = np.zeros(cap, dtype=np.int64)
         self._m = 0
         # chunks of P_CHUNK_ROWS rows (the first one may have fewer), cap columns each
         self._P: list[np.ndarray] = []
@@ -263,6 +270,7 @@ class WoodburySolver(ElasticSolver):
         """
         m = self._m
         ri, rj = int(self._row[i]), int(self._row[j])
+        ci, cj = self._crack_slot_of(i), self._crack_slot_of(j)
         k = len(e)
         # columns of H = B G B^T of the new variables against the kept ones, (m, k)
         ri_kept, rj_kept = self._var_ri[:m], self._var_rj[:m]
@@ -288,9 +296,10 @@ class WoodburySolver(ElasticSolver):
                 self.max_dropped_pivot = max(self.max_dropped_pivot, rel)
                 continue
             self.min_kept_pivot = min(self.min_kept_pivot, rel)
-            piv = float(np.sqrt(piv2))
-            self._reserve_vars(self._m + 1)
+            piv = math.sqrt(piv2)
             n = self._m
+            if n == len(self._var_i):
+                self._reserve_vars(n + 1)
             self._chol.append(row, piv)
             self._y[n] = (float(d0[a]) - float(row @ self._y[:n])) / piv
             T = self._n_tracked
@@ -302,6 +311,7 @@ class WoodburySolver(ElasticSolver):
                     chunk[: hi - lo, n] = column[lo:hi]
             self._var_i[n], self._var_j[n] = i, j
             self._var_ri[n], self._var_rj[n] = ri, rj
+            self._var_ci[n], self._var_cj[n] = ci, cj
             self._var_e[n] = e[a]
             self._var_d0[n] = d0[a]
             self._m = n + 1
@@ -332,13 +342,19 @@ class WoodburySolver(ElasticSolver):
         self._row[new] = np.arange(T, T2)
         m = self._m
         if m:
-            vi, vj, e = self._var_i[:m], self._var_j[:m], self._var_e[:m]
-            rows = np.empty((2 * len(new), m))
-            for k, t in enumerate(new.tolist()):
-                # g[v, a, b]: displacement a of node t under a unit force b on i_v minus j_v
-                g = self.green.to_target(t, vi) - self.green.to_target(t, vj)
-                for a in range(2):
-                    rows[2 * k + a] = g[:, a, 0] * e[:, 0] + g[:, a, 1] * e[:, 1]
+            crack = self._crack_nodes[: self._n_crack]
+            ci, cj, e = self._var_ci[:m], self._var_cj[:m], self._var_e[:m]
+            # each new node under unit forces on each crack node (a node of several
+            # variables is read once), then g[k, v, a, b]: displacement a of new node k
+            # under a unit force b on i_v minus j_v
+            if len(new) == 1:  # the usual case
+                gt = self.green.to_target(int(new[0]), crack)[None]
+            else:
+                gt = np.stack([self.green.to_target(t, crack) for t in new.tolist()])
+            g = np.take(gt, ci, axis=1) - np.take(gt, cj, axis=1)
+            # rows[2 k + a, v] = g[k, v, a] . e_v
+            rows = g[..., 0] * e[:, None, 0] + g[..., 1] * e[:, None, 1]
+            rows = rows.transpose(0, 2, 1).reshape(2 * len(new), m)
             if len(self._P) == 1:
                 self._P[0][2 * T : 2 * T2, :m] = rows
             else:
@@ -348,12 +364,35 @@ class WoodburySolver(ElasticSolver):
         self._n_tracked = T2
         self._U = None
 
+    def _crack_slot_of(self, node: int) -> int:
+        """The slot of a node of a broken bond among the crack nodes (given one if new)."""
+        slot = int(self._crack_slot[node])
+        if slot < 0:
+            slot = self._n_crack
+            if slot == len(self._crack_nodes):
+                self._crack_nodes = np.concatenate(
+                    [self._crack_nodes, np.zeros_like(self._crack_nodes)]
+                )
+            self._crack_nodes[slot] = node
+            self._crack_slot[node] = slot
+            self._n_crack = slot + 1
+        return slot
+
     def _reserve_vars(self, m: int) -> None:
         cap = len(self._var_i)
         if m <= cap:
             return
         new_cap = max(m, 2 * cap)
-        for name in ("_var_i", "_var_j", "_var_ri", "_var_rj", "_var_d0", "_y"):
+        for name in (
+            "_var_i",
+            "_var_j",
+            "_var_ri",
+            "_var_rj",
+            "_var_ci",
+            "_var_cj",
+            "_var_d0",
+            "_y",
+        ):
             old = getattr(self, name)
             grown = np.zeros(new_cap, dtype=old.dtype)
             grown[: len(old)] = old
