@@ -201,3 +201,17 @@ def test_stiffness_operator_is_the_matrix_in_extended_precision(boundary, beta, 
     assert got.dtype == EXTENDED
     scale = float(np.abs(blocks).max() * np.abs(x).max())
     assert float(np.abs(got - want).max()) <= 1e-17 * scale
+
+
+def test_extended_blocks_are_kept_read_only():
+    """The referee forms the extended-precision bond blocks once per lattice and ratio, and no
+    caller can change the kept ones."""
+    from qbm_env.elastic.referee import extended_blocks
+
+    lat = build_lattice(9, 8, "periodic")
+    blocks = extended_blocks(lat, 0.5)
+    assert extended_blocks(lat, 0.5) is blocks
+    assert not blocks.flags.writeable
+    with pytest.raises(ValueError, match="read-only"):
+        blocks[0, 0, 0] = 0
+    assert extended_blocks(lat, 2.0) is not blocks

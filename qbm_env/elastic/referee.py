@@ -31,6 +31,7 @@ left undecided.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 
 import numpy as np
@@ -52,11 +53,18 @@ CONVERGED = 1e-17
 Correction = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
+@functools.lru_cache(maxsize=1)
 def extended_blocks(lattice: Lattice, ratio: float) -> np.ndarray:
-    """Bond blocks ``r r^T + ratio t t^T`` in extended precision, from the stored unit vectors."""
+    """Bond blocks ``r r^T + ratio t t^T`` in extended precision, from the stored unit vectors.
+
+    Read-only, and kept for the lattice and ratio last asked for: a run refers state after
+    state to the referee, and at 1024x1024 the blocks take 0.8 s to form (192 MiB).
+    """
     r = lattice.unit.astype(EXTENDED)
     t = np.column_stack([-r[:, 1], r[:, 0]])
-    return r[:, :, None] * r[:, None, :] + EXTENDED(ratio) * t[:, :, None] * t[:, None, :]
+    blocks = r[:, :, None] * r[:, None, :] + EXTENDED(ratio) * t[:, :, None] * t[:, None, :]
+    blocks.flags.writeable = False
+    return blocks
 
 
 def refined_energy(
