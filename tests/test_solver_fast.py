@@ -505,3 +505,16 @@ def test_single_threaded_blas_restores_thread_count():
         t.join()
     assert len(seen) == 800 and all(seen)
     assert [int(get()) for _, get in controls] == before
+
+
+def test_fast_solvers_never_form_the_stiffness_blocks():
+    """The bond stiffness blocks are formed on first use: a realization with the fast solver
+    never assembles a stiffness, so neither auto nor its Woodbury update holds them; the
+    direct solver does."""
+    cfg = QBMConfig(width=16, height=16)
+    fast = Simulation(cfg, seed=0).run()
+    assert isinstance(fast.solver, AutoSolver)
+    assert "blocks" not in vars(fast.solver) and "blocks" not in vars(fast.solver.active)
+    ref = Simulation(cfg.replace(solver="direct"), seed=0).run()
+    assert "blocks" in vars(ref.solver)
+    assert ref.order == fast.order

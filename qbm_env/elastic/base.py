@@ -10,6 +10,7 @@ Linear elasticity makes the displacements proportional to ``strain`` and the ene
 
 from __future__ import annotations
 
+import functools
 from abc import ABC, abstractmethod
 from typing import TYPE_CHECKING, ClassVar
 
@@ -47,9 +48,14 @@ class ElasticSolver(ABC):
         self.units = config.model_units()
         self.ratio = self.units.beta
         self.energy_unit = config.energy_unit
-        self.blocks = bond_blocks(lattice, 1.0, self.ratio)
         self.u_grip = grip_displacement(lattice, self.units)
         self.intact = np.ones(lattice.n_bonds, dtype=bool)
+
+    @functools.cached_property
+    def blocks(self) -> np.ndarray:
+        """The bond stiffness blocks (model units), formed on first use: only the solvers that
+        assemble the stiffness need them (96 MiB and 0.26 s at 1024x1024)."""
+        return bond_blocks(self.lattice, 1.0, self.ratio)
 
     def on_break(self, bond: int) -> None:
         """Record that ``bond`` broke (a rank-2 change of the stiffness, rank 1 if beta = 0)."""
