@@ -518,3 +518,17 @@ def test_fast_solvers_never_form_the_stiffness_blocks():
     ref = Simulation(cfg.replace(solver="direct"), seed=0).run()
     assert "blocks" in vars(ref.solver)
     assert ref.order == fast.order
+
+
+def test_broken_bond_deformation_is_the_reference_one_bit_for_bit():
+    """The Woodbury solver forms a broken bond's intact deformation on breaking it, not kept
+    for every bond: the same numbers, bit for bit, as the reference energy's pass over all."""
+    cfg = QBMConfig(width=12, height=12, solver="woodbury")
+    sim = Simulation(cfg, seed=0)
+    for _ in range(8):
+        sim.step()
+    solver = sim.solver
+    assert isinstance(solver, WoodburySolver) and solver.n_dropped == 0
+    along, across = solver._deformation0(np.array(sim.order))
+    expected = np.column_stack([along, across]).ravel()
+    np.testing.assert_array_equal(solver._var_d0[: solver.n_variables], expected)

@@ -91,17 +91,11 @@ class WoodburySolver(ElasticSolver):
         # beta/alpha: keep them down to the smallest accepted ratio
         self._pivot_tol = min(PIVOT_TOL, 1e-2 * self.beta) if self.beta else PIVOT_TOL
         self._compliance = np.array([1.0 / self.alpha, 1.0 / self.beta if self.beta else 0.0])
-        r = lattice.unit
-        # comp_vec[b, k]: r-hat (k = 0) and t-hat (k = 1) of bond b
-        self._comp_vec = np.stack([r, np.column_stack([-r[:, 1], r[:, 0]])], axis=1)
         if self.green.intact is not None:
             # a cracked reference (re-anchoring): its broken bonds are broken here too
             self.intact[:] = self.green.intact
         self.u0 = self.green.intact_displacement(self.u_grip)
-        d = self.u0[lattice.bonds[:, 0]] - self.u0[lattice.bonds[:, 1]]
-        along = np.einsum("bi,bi->b", d, r)
-        across = d[:, 1] * r[:, 0] - d[:, 0] * r[:, 1]
-        self._d0 = np.stack([along, across], axis=1)
+        along, across = self._deformation0(np.arange(lattice.n_bonds))
         V0 = self.alpha * along**2 + self.beta * across**2
         self._unit_energy0 = 0.5 * float(V0[self.intact].sum())
         n = lattice.n_nodes
@@ -145,15 +139,35 @@ class WoodburySolver(ElasticSolver):
         nodes = self._nodes[:T]
         # displacements of the tracked nodes under unit forces on i and j: (T, 2, 2)
         gdiff = self.green.from_source(nodes, i) - self.green.from_source(nodes, j)
-        e = self._comp_vec[bond, : self.n_comp]  # (n_comp, 2)
+        # r-hat (component 0) and t-hat (component 1) of the bond, (n_comp, 2), and its
+        # deformation in u0 along them: _deformation0's arithmetic on one bond
+        r0, r1 = self.lattice.unit[bond].tolist()
+        e = np.array([[r0, r1], [-r1, r0]])[: self.n_comp]
+        (a0, a1), (b0, b1) = self.u0[i].tolist(), self.u0[j].tolist()
+        dx, dy = a0 - b0, a1 - b1
+        d0 = np.array([dx * r0 + dy * r1, dy * r0 - dx * r1])[: self.n_comp]
         # displacement fields of the new variables at the tracked nodes: (n_comp, T, 2)
         cols = np.einsum("tab,kb->kta", gdiff, e)
         # one BLAS thread: threaded level-2 BLAS on a busy 2-core machine is several times
         # slower at these sizes (measured)
         with single_threaded_blas():
-            self._add_variables(i, j, e, self._d0[bond, : self.n_comp], cols)
+            self._add_variables(i, j, e, d0, cols)
         self._w = None
         self._U = None
+
+    def _deformation0(self, bonds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``d0 = (d.r, d.t)`` of the given bonds in the reference equilibrium ``u0``.
+
+        Formed for every bond once, for the reference energy, and then by :meth:`on_break`
+        for each broken bond (the same arithmetic), not kept for every bond: 48 MiB at
+        1024x1024, with 96 MiB of the bonds' directions.
+        """
+        ends = np.take(self.lattice.bonds, bonds, axis=0)
+        d = np.take(self.u0, ends[:, 0], axis=0) - np.take(self.u0, ends[:, 1], axis=0)
+        r = np.take(self.lattice.unit, bonds, axis=0)
+        along = d[:, 0] * r[:, 0] + d[:, 1] * r[:, 1]
+        across = d[:, 1] * r[:, 0] - d[:, 0] * r[:, 1]
+        return along, across
 
     def unit_energy(self, bonds: np.ndarray) -> np.ndarray:
         bonds = np.asarray(bonds, dtype=np.int64)
