@@ -105,13 +105,12 @@ class WoodburySolver(ElasticSolver):
         self._n_tracked = 0
         # kept variables
         cap = 64
-        self._var_i = np.zeros(cap, dtype=np.int64)
-        self._var_j = np.zeros(cap, dtype=np.int64)
         self._var_ri = np.zeros(cap, dtype=np.int64)  # tracked rows of var_i, var_j
         self._var_rj = np.zeros(cap, dtype=np.int64)
         self._var_e = np.zeros((cap, 2))
         self._var_d0 = np.zeros(cap)
-        # the distinct nodes of the broken bonds, and the slots of var_i, var_j among them
+        # the distinct nodes of the broken bonds, and each variable's bond ends i_v, j_v as
+        # slots among them
         self._crack_slot = np.full(n, -1, dtype=np.int64)
         self._crack_nodes = np.zeros(64, dtype=np.int64)
         self._n_crack = 0
@@ -215,7 +214,9 @@ class WoodburySolver(ElasticSolver):
         apply = self.green.apply
         m = self._m
         chol = self._chol
-        vi, vj, e = self._var_i[:m].copy(), self._var_j[:m].copy(), self._var_e[:m].copy()
+        crack = self._crack_nodes
+        vi, vj = crack[self._var_ci[:m]], crack[self._var_cj[:m]]
+        e = self._var_e[:m].copy()
         n_dofs = 2 * self.lattice.n_nodes
 
         def correction(r: np.ndarray, free: np.ndarray) -> np.ndarray:
@@ -311,9 +312,8 @@ class WoodburySolver(ElasticSolver):
                 continue
             self.min_kept_pivot = min(self.min_kept_pivot, rel)
             piv = math.sqrt(piv2)
+            self._reserve_vars(self._m + 1)
             n = self._m
-            if n == len(self._var_i):
-                self._reserve_vars(n + 1)
             self._chol.append(row, piv)
             self._y[n] = (float(d0[a]) - float(row @ self._y[:n])) / piv
             T = self._n_tracked
@@ -323,7 +323,6 @@ class WoodburySolver(ElasticSolver):
             else:
                 for lo, hi, chunk in self._P_chunks(0, 2 * T):
                     chunk[: hi - lo, n] = column[lo:hi]
-            self._var_i[n], self._var_j[n] = i, j
             self._var_ri[n], self._var_rj[n] = ri, rj
             self._var_ci[n], self._var_cj[n] = ci, cj
             self._var_e[n] = e[a]
@@ -343,7 +342,7 @@ class WoodburySolver(ElasticSolver):
             grown_nodes = np.zeros(max(T2, 2 * len(self._nodes)), dtype=np.int64)
             grown_nodes[:T] = self._nodes[:T]
             self._nodes = grown_nodes
-        cap = len(self._var_i)
+        cap = len(self._var_ci)
         first = self._P[0] if self._P else np.zeros((0, cap))
         if len(first) < 2 * T2 and len(first) < P_CHUNK_ROWS:
             # the first chunk grows by doubling up to P_CHUNK_ROWS rows: small runs stay small
@@ -361,10 +360,7 @@ class WoodburySolver(ElasticSolver):
             # each new node under unit forces on each crack node (a node of several
             # variables is read once), then g[k, v, a, b]: displacement a of new node k
             # under a unit force b on i_v minus j_v
-            if len(new) == 1:  # the usual case
-                gt = self.green.to_target(int(new[0]), crack)[None]
-            else:
-                gt = np.stack([self.green.to_target(t, crack) for t in new.tolist()])
+            gt = np.stack([self.green.to_target(t, crack) for t in new.tolist()])
             g = np.take(gt, ci, axis=1) - np.take(gt, cj, axis=1)
             # rows[2 k + a, v] = g[k, v, a] . e_v
             rows = g[..., 0] * e[:, None, 0] + g[..., 1] * e[:, None, 1]
@@ -393,13 +389,11 @@ class WoodburySolver(ElasticSolver):
         return slot
 
     def _reserve_vars(self, m: int) -> None:
-        cap = len(self._var_i)
+        cap = len(self._var_ci)
         if m <= cap:
             return
         new_cap = max(m, 2 * cap)
         for name in (
-            "_var_i",
-            "_var_j",
             "_var_ri",
             "_var_rj",
             "_var_ci",
