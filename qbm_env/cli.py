@@ -18,7 +18,7 @@ from qbm_env.config import QBMConfig, QBMConfigError
 
 # name -> module exposing ``configure_parser(parser)`` and ``run_from_args(args) -> int``
 SUBCOMMANDS = {
-    "bench": ("qbm_env.bench", "benchmarks: solvers, measure, env"),
+    "bench": ("qbm_env.bench", "benchmarks: solvers, measure, env, fuzz, sizes, kernels, train"),
     "experiment": ("qbm_env.experiment.cli", "ensembles, named studies and their summaries"),
     "study": ("agents.study", "the RL comparison study from its TOML config (agents extra)"),
     "train": ("agents.train", "train MaskablePPO / PPO on QBM-v0 (agents extra)"),

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from qbm_env.bench import solvers as bench
@@ -100,3 +101,56 @@ def test_bench_plot_never_writes_through_a_link(tmp_path):
     assert main([*argv, "--solvers", "direct,woodbury", "--out", str(out)]) == 0
     assert target.read_text() == "keep"
     assert not (out / "solvers.png").is_symlink()
+
+
+def test_bench_kernels_replays_the_runs_sizes(tmp_path, capsys):
+    argv = ["bench", "kernels", "--size", "16", "--repeats", "1", "--ranks", "--out", str(tmp_path)]
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    assert "| product P w |" in text and "| the rest of the step |" in text
+    assert "| 1 | 1 |" in text and "a HODLR form would hold" in text
+    result = json.loads((tmp_path / "kernels.json").read_text())
+    sim = Simulation(QBMConfig(width=16, height=16), seed=1).run()
+    assert result["steps"] == sim.n_steps
+    assert result["variables"] == sim.solver.active.n_variables
+    assert result["tracked"] == sim.solver.active.n_tracked
+    assert set(result["kernel_seconds"]) == {"float64", "float32"}
+    assert all(s >= 0 for k in result["kernel_seconds"].values() for s in k.values())
+
+
+def test_bench_kernels_sizes_follow_a_reanchored_run():
+    from qbm_env.bench.kernels import record_sizes, replay
+
+    cfg = QBMConfig(width=12, height=12, eta=0.2)
+    _, sizes, _ = record_sizes(cfg, 0)
+    sim = Simulation(cfg, seed=0).run()
+    assert len(sizes) == sim.n_steps
+    resets = 0
+    for (_, after, _), (before, _, _) in zip(sizes, sizes[1:], strict=False):
+        # each break starts from the factor the last one left, or from a fresh one
+        assert before in (after, 0)
+        resets += before == 0 and after > 0  # a fresh factor where the last one had rows
+    assert resets == sim.solver.n_anchors >= 1
+    assert set(replay(sizes, 2, np.float32)) == {"forward", "backward", "product"}
+
+
+def test_bench_kernels_refuses_runs_without_the_update(capsys):
+    assert main(["bench", "kernels", "--size", "8", "--solver", "direct"]) == 2
+    assert "Woodbury" in capsys.readouterr().err
+    assert main(["bench", "kernels", "--size", "8", "--eta", "0"]) == 2
+    assert main(["bench", "kernels", "--size", "8", "--repeats", "0"]) == 2
+
+
+def test_capacitance_ranks_of_a_low_rank_coupling():
+    from qbm_env.bench.kernels import capacitance_ranks, format_ranks, hodlr_numbers
+
+    rng = np.random.default_rng(0)
+    m = 128
+    U = rng.standard_normal((m, 3))
+    L = np.linalg.cholesky(np.eye(m) + U @ U.T)  # every off-diagonal block has rank 3
+    levels = capacitance_ranks(L)
+    assert [(lev["level"], lev["block"]) for lev in levels] == [(1, 64), (2, 32)]
+    assert all(r == 3 for lev in levels for r in lev["ranks"]["1e-12"])
+    assert hodlr_numbers(levels, m, "1e-12") == 2 * 64 * 3 + 2 * (2 * 32 * 3) + 4 * 32 * 33 // 2
+    assert "| 2 | 2 | 32 | 3 (max 3) | 3 (max 3) |" in format_ranks(levels, m)
+    assert capacitance_ranks(np.eye(40)) == []  # too few variables for one level

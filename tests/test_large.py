@@ -71,6 +71,7 @@ def test_block_cholesky_solves_across_blocks(monkeypatch, block, packed, n, lead
     monkeypatch.setattr(capacitance, "PACKED_ROWS", packed)
     rng = np.random.default_rng(n)
     L, chol = _blocked_factor(rng, n)
+    np.testing.assert_array_equal(chol.dense(), L)
     b = rng.standard_normal((n, 3))
     for rhs in (b, b[:, 0]):
         np.testing.assert_allclose(chol.solve_lower(rhs), sla.solve_triangular(L, rhs, lower=True))

@@ -9,6 +9,9 @@ plot and JSON into ``--out``). Benchmarks measure; no test asserts a time.
 | ``solvers`` | :mod:`qbm_env.bench.solvers` | error against run time of every elastic solver |
 | ``measure`` | :mod:`qbm_env.bench.measure` | CPU time of each crack measurement |
 | ``env`` | :mod:`qbm_env.bench.env` | env steps/s with the extremal policy against the bare core |
+| ``fuzz`` | :mod:`qbm_env.bench.fuzz` | exact solvers' break sequences over the accepted range |
+| ``sizes`` | :mod:`qbm_env.bench.sizes` | cost of one realization against the lattice size ``L`` |
+| ``kernels`` | :mod:`qbm_env.bench.kernels` | the fast solver's dense kernels against its step |
 | ``train`` | :mod:`qbm_env.bench.train` | env, rollout and ``learn()`` steps/s of MaskablePPO |
 """
 
@@ -24,6 +27,7 @@ KINDS = {
     "env": ("qbm_env.bench.env", "env steps/s with the extremal policy against the bare core"),
     "fuzz": ("qbm_env.bench.fuzz", "exact solvers: same break sequences over the accepted range"),
     "sizes": ("qbm_env.bench.sizes", "cost of one realization against the lattice size L"),
+    "kernels": ("qbm_env.bench.kernels", "the fast solver's dense kernels against the whole step"),
     "train": ("qbm_env.bench.train", "env, rollout and learn() steps/s of MaskablePPO"),
 }
 

@@ -132,6 +132,20 @@ class BlockCholesky:
             start = r * (r + 1) // 2
             self.append(packed[start : start + r], float(packed[start + r]))
 
+    def dense(self) -> np.ndarray:
+        """``L`` as a dense ``n x n`` array (for inspection: it takes twice the factor's memory)."""
+        n = self.n
+        L = np.zeros((n, n))
+        if self._packed is not None:
+            rows, cols = np.tril_indices(n)
+            L[rows, cols] = self._packed[: n * (n + 1) // 2]  # row by row, as packed
+            return L
+        for k, blk in enumerate(self._blocks):
+            lo = k * BLOCK
+            h = min(BLOCK, n - lo)
+            L[lo : lo + h, : lo + h] = blk[:h, : lo + h]
+        return L
+
     @property
     def nbytes(self) -> int:
         """Bytes held by the packed rows or the blocks."""

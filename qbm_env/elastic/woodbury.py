@@ -240,6 +240,15 @@ class WoodburySolver(ElasticSolver):
         """Kept capacitance variables (broken-bond force components not dropped)."""
         return self._m
 
+    @property
+    def n_tracked(self) -> int:
+        """Tracked nodes: the rows (two each) of ``P``."""
+        return self._n_tracked
+
+    def dense_factor(self) -> np.ndarray:
+        """The Cholesky factor of the capacitance matrix on the kept variables, dense."""
+        return self._chol.dense()
+
     def _solve_w(self) -> np.ndarray:
         if self._w is None:
             m = self._m
