@@ -27,7 +27,7 @@ KINDS = {
     "env": ("qbm_env.bench.env", "env steps/s with the extremal policy against the bare core"),
     "fuzz": ("qbm_env.bench.fuzz", "exact solvers: same break sequences over the accepted range"),
     "sizes": ("qbm_env.bench.sizes", "cost of one realization against the lattice size L"),
-    "kernels": ("qbm_env.bench.kernels", "the fast solver's dense kernels against the whole step"),
+    "kernels": ("qbm_env.bench.kernels", "the fast solver's dense kernels against its step"),
     "train": ("qbm_env.bench.train", "env, rollout and learn() steps/s of MaskablePPO"),
 }
 

@@ -239,8 +239,9 @@ def format_result(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-#: Relative tolerances (times ``|M|_2``) of the ranks' table.
+#: Relative tolerances (times ``|M|_2``) of the ranks' table, and their keys in it.
 RANK_TOLS = (1e-8, 1e-12)
+RANK_KEYS = tuple(f"{tol:g}" for tol in RANK_TOLS)
 
 
 def capacitance_ranks(L: np.ndarray, min_block: int = 32) -> list[dict[str, Any]]:
@@ -261,20 +262,21 @@ def capacitance_ranks(L: np.ndarray, min_block: int = 32) -> list[dict[str, Any]
     level = 1
     while m // 2**level >= min_block:
         edges = np.linspace(0, m, 2**level + 1).astype(int)
-        ranks: dict[str, list[int]] = {f"{tol:g}": [] for tol in RANK_TOLS}
+        ranks: dict[str, list[int]] = {key: [] for key in RANK_KEYS}
         for k in range(0, 2**level, 2):
             a, b, c = edges[k], edges[k + 1], edges[k + 2]
             sv = np.linalg.svd(M[a:b, b:c], compute_uv=False)
-            for tol in RANK_TOLS:
-                ranks[f"{tol:g}"].append(int((sv > tol * norm).sum()))
+            for tol, key in zip(RANK_TOLS, RANK_KEYS, strict=True):
+                ranks[key].append(int((sv > tol * norm).sum()))
         levels.append({"level": level, "block": int(edges[1]), "ranks": ranks})
         level += 1
     return levels
 
 
 def hodlr_numbers(levels: list[dict[str, Any]], m: int, tol: str) -> int:
-    """Numbers a HODLR form of ``M`` holds at the ranks of ``tol``: ``r (|a| + |b|)`` per
-    sibling pair, and the dense lower triangles of the deepest level's parts."""
+    """Numbers a HODLR form of ``M`` holds at the ranks of ``tol``: ``2 r s`` per sibling
+    pair (``s`` the level's part size, its parts equal to within one variable), and the
+    dense lower triangles of the deepest level's parts."""
     total = 0
     for lev in levels:
         total += sum(2 * lev["block"] * r for r in lev["ranks"][tol])
@@ -292,14 +294,10 @@ def format_ranks(levels: list[dict[str, Any]], m: int) -> str:
     ]
     for lev in levels:
         cells = " | ".join(f"{int(np.median(r))} (max {max(r)})" for r in lev["ranks"].values())
-        lines.append(
-            f"| {lev['level']} | {len(lev['ranks'][f'{RANK_TOLS[0]:g}'])} | "
-            f"{lev['block']} | {cells} |"
-        )
+        pairs = 2 ** (lev["level"] - 1)
+        lines.append(f"| {lev['level']} | {pairs} | {lev['block']} | {cells} |")
     dense = m * (m + 1) // 2
-    held = ", ".join(
-        f"{hodlr_numbers(levels, m, f'{tol:g}') / dense:.2f} at {tol:g}" for tol in RANK_TOLS
-    )
+    held = ", ".join(f"{hodlr_numbers(levels, m, key) / dense:.2f} at {key}" for key in RANK_KEYS)
     lines += [
         "",
         f"a HODLR form would hold these fractions of the dense factor's {dense} numbers: {held}",
