@@ -3,11 +3,13 @@
 :func:`demonstrations` plays a baseline (``smallest_threshold``, say) on its own realizations
 and keeps every ``stride``-th state with the action the baseline took there, its action mask
 and the return that followed (discounted at the training ``gamma``, under the training
-reward, shaping included). :func:`clone` then fits the model's policy to those actions
-(cross-entropy, i.e. maximum likelihood of the demonstrated action) and its value to those
-returns (squared error), with the model's own optimizer, before ``learn()`` starts; PPO then
-has to keep or improve the cloned policy. :func:`agreement` measures how often the model's
-deterministic choice is the baseline's along the baseline's own episodes.
+reward, shaping included); episode ``i`` keeps the steps ``t`` with ``t % stride == i %
+stride``, so that ``stride`` episodes of a fixed sequence such as ``steps_optimum`` show
+every step of it, not one in ``stride``. :func:`clone` then fits the model's policy to
+those actions (cross-entropy, i.e. maximum likelihood of the demonstrated action) and its
+value to those returns (squared error), with the model's own optimizer, before ``learn()``
+starts; PPO then has to keep or improve the cloned policy. :func:`agreement` measures how
+often the model's deterministic choice is the baseline's along the baseline's own episodes.
 
 :class:`agents.networks.SlotPolicy` represents ``smallest_threshold`` exactly: its linear
 path with weight ``-s`` on ``log_threshold`` (``s > 0``) and the network's score layer at zero
@@ -38,6 +40,11 @@ DEMO_SEED = 500_000
 #: Baselines that :class:`agents.networks.SlotPolicy` represents in its linear path: the
 #: input whose smallest value the baseline breaks.
 LINEAR_RULES = {"smallest_threshold": "log_threshold", "extremal": "log_y"}
+#: Passes over the demonstrations: the value alone after a closed form; policy and value in a
+#: cross-entropy clone (30 passes left the clone of ``steps_optimum`` on QBM-Steps-32x32-v0
+#: at cross-entropy 1.5 and 67-93 bonds; 100 passes over 8 episodes break 64, the optimum).
+VALUE_EPOCHS = 10
+CLONE_EPOCHS = 100
 
 
 def set_linear_rule(model: Any, spec: str, scale: float = 30.0) -> bool:
@@ -80,7 +87,8 @@ def warm_start_model(
 
     Plays ``episodes`` demonstrations on realizations ``DEMO_SEED + 100 * seed + i``, writes
     the closed form where there is one (:func:`set_linear_rule`; the value is then fitted
-    alone, 10 passes) and clones by cross-entropy otherwise (30 passes). Returns the record
+    alone, :data:`VALUE_EPOCHS` passes) and clones by cross-entropy otherwise
+    (:data:`CLONE_EPOCHS` passes). Returns the record
     of ``training.json``: the baseline, seeds, states, method and the fit of :func:`clone`.
     """
     seeds = [DEMO_SEED + 100 * seed + i for i in range(episodes)]
@@ -89,7 +97,13 @@ def warm_start_model(
     record: dict[str, Any] = {"policy": spec, "seeds": seeds, "states": len(demos)}
     record["method"] = "closed form, value fitted" if closed else "cross-entropy"
     record.update(
-        clone(model, demos, seed=seed, policy_loss=not closed, epochs=10 if closed else 30)
+        clone(
+            model,
+            demos,
+            seed=seed,
+            policy_loss=not closed,
+            epochs=VALUE_EPOCHS if closed else CLONE_EPOCHS,
+        )
     )
     return record
 
@@ -135,14 +149,15 @@ def demonstrations(
     stride: int = 4,
 ) -> Demonstrations:
     """The baseline ``spec`` played on ``seeds`` in envs of ``env_options``; every
-    ``stride``-th state kept (the first included)."""
+    ``stride``-th state kept, from step ``i % stride`` of the ``i``-th episode on."""
     policy = make_policy(spec)
     kept_obs: list[Any] = []
     actions: list[int] = []
     masks: list[np.ndarray] = []
     returns: list[float] = []
     steps = 0
-    for seed in seeds:
+    for episode, seed in enumerate(seeds):
+        phase = episode % stride
         env = QBMEnv.from_config(config, **{**env_options, "metrics": ()})
         obs, _ = env.reset(seed=seed)
         rewards: list[float] = []
@@ -150,7 +165,7 @@ def demonstrations(
         t = 0
         while True:
             action = policy.act(obs, env)
-            if t % stride == 0:
+            if t % stride == phase:
                 kept_obs.append(obs)
                 actions.append(action)
                 masks.append(env.action_masks().astype(bool))

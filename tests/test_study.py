@@ -5,6 +5,7 @@ import math
 import os
 import pickle
 import sys
+import warnings
 
 import numpy as np
 import pytest
@@ -532,7 +533,9 @@ def test_normalised_scores_and_the_rliable_aggregate():
     # 0 = random, 1 = the reference answer: good sits near (-9 + 60) / (-8 + 60)
     assert np.allclose(scores["good"], 51 / 52, atol=0.05)
     assert np.allclose(scores["extremal"], 40 / 52, atol=0.05)
-    result = aggregate(scores)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # nothing of rliable's libraries reaches the report
+        result = aggregate(scores)
     iqm = result["aggregate"]["good"]["iqm"]
     assert iqm["low"] <= iqm["point"] <= iqm["high"]
     assert result["aggregate"]["good"]["optimality_gap"]["point"] == pytest.approx(

@@ -92,6 +92,21 @@ def test_cross_entropy_clone_moves_the_policy_towards_the_baseline(tmp_path):
     assert fit["cross_entropy"] < math.log(demos.masks.sum(axis=1).mean())
 
 
+def test_demonstrations_of_a_fixed_sequence_cover_every_step_across_episodes():
+    """``stride`` episodes of ``steps_optimum`` (the same bonds on every realization) show
+    every bond of its sequence: episode ``i`` keeps the steps ``t % stride == i % stride``."""
+    from agents.planning import steps_optimum
+    from agents.train import env_options_for
+    from agents.warmstart import demonstrations
+
+    options = env_options_for("maskable_ppo", None, "steps", None, 8)
+    demos = demonstrations("steps_optimum", TINY, options, [4, 5, 6], gamma=1.0, stride=3)
+    shown = {int(demos.observations["bond_id"][i, a]) for i, a in enumerate(demos.actions)}
+    order = steps_optimum(TINY).order
+    # the seed bond is broken by reset, every later bond by one action
+    assert shown == set(order[1:]) and len(demos) == len(order) - 1
+
+
 def test_demonstrations_keep_every_stride_th_state_with_its_return_to_go():
     from agents.train import env_options_for
     from agents.warmstart import demonstrations

@@ -16,6 +16,7 @@ above a threshold).
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -137,7 +138,9 @@ def aggregate(scores: Mapping[str, np.ndarray], tasks: Sequence[str] = ()) -> di
     """IQM, mean and optimality gap (point and 95% interval) per policy, over the tasks it
     has scores on, and the probabilities of improvement over the tasks both policies have,
     from ``rliable``'s stratified bootstrap."""
-    with _global_numpy_seeded(BOOTSTRAP_SEED):
+    with _global_numpy_seeded(BOOTSTRAP_SEED), warnings.catch_warnings():
+        # arch (rliable's bootstrap) deprecates the RandomState that rliable 1.2 hands it
+        warnings.filterwarnings("ignore", "random_state is deprecated", FutureWarning)
         return _aggregate(scores, tasks)
 
 
