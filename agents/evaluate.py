@@ -42,7 +42,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--baselines", nargs="*", default=list(BASELINES), help="baseline policies beside it"
     )
-    parser.add_argument("--out", default=None, help="output folder [eval/ beside the model]")
+    parser.add_argument(
+        "--out", default=None, help="output folder [a new eval-1, eval-2, ... beside the model]"
+    )
     parser.add_argument("--jobs", type=int, default=1, help="worker processes [1]")
     parser.add_argument("--no-figure", action="store_true", help="skip cracks.png")
     add_model_options(parser)

@@ -6,6 +6,7 @@ import os
 import pickle
 import sys
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -223,6 +224,16 @@ reward = "steps"
 model = { width = 8, height = 8 }
 references = ["steps_optimum"]
 """
+
+
+def test_the_checked_in_study_config_parses():
+    """agents/studies/rl.toml: every task's agent table names an agent that trains there."""
+    study = load_study(Path(__file__).parents[1] / "agents" / "studies" / "rl.toml")
+    names = {t.name for t in study.tasks}
+    assert {"steps-32", "strength-32", "regret-32", "steps-64", "strength-64"} <= names
+    for task in study.tasks:
+        for agent in study.agents_of(task):
+            assert study.hyperparameters_of(task, agent)["gamma"] == 1.0
 
 
 def test_study_config_errors_name_the_key(tmp_path):
@@ -677,6 +688,11 @@ def test_an_agent_of_some_tasks_trains_there_only_and_aggregates_over_them(tmp_p
     ):
         with pytest.raises(StudyError, match=match):
             parse_study(tomllib.loads(FAKE.replace("[[tasks]]", extra + bad + "\n\n[[tasks]]", 1)))
+    # a task's table for an agent that does not train on it would be ignored: refused
+    only_a = FAKE.replace("[[tasks]]", extra + '\ntasks = ["steps-a"]\n\n[[tasks]]', 1)
+    assert FAKE.rstrip().endswith('references = ["steps_optimum"]')  # the last task's table
+    with pytest.raises(StudyError, match=r"tasks\[1\].agents.warm: agent 'warm' does not train"):
+        parse_study(tomllib.loads(only_a + "agents.warm = { n_epochs = 3 }\n"))
     with pytest.raises(StudyError, match="training.zoo='yes'"):
         parse_study(tomllib.loads(FAKE.replace("timesteps = 128", 'timesteps = 128\nzoo = "yes"')))
     with pytest.raises(StudyError, match=r"agents\[2\].zoo=1"):

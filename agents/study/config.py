@@ -334,6 +334,14 @@ def parse_study(raw: Mapping[str, Any]) -> Study:
         unknown = [n for n in agent.tasks or () if n not in task_names]
         if unknown:
             raise StudyError(f"agents[{i}].tasks: {unknown} not among the tasks {task_names}")
+    runs_on = {a.name: a.tasks for a in agents}
+    for i, task in enumerate(tasks):
+        for name in task.agent_hyperparameters:
+            if runs_on[name] is not None and task.name not in runs_on[name]:
+                raise StudyError(
+                    f"tasks[{i}].agents.{name}: agent {name!r} does not train on task "
+                    f"{task.name!r} (its tasks: {list(runs_on[name])})"
+                )
     zoo = bool(_flag("training.zoo", tr.get("zoo", False)))
     if zoo or any(a.zoo for a in agents):
         from agents import zoo as zoo_module
