@@ -50,6 +50,19 @@ TUNED: dict[str, dict[str, dict[str, Any]]] = {
             "gae_lambda": 1.0,
         }
     },
+    # docs/tuning/regret32.json: 8 trials of 1e4 env steps from scratch; trial 6 (a larger
+    # step and clip, 3 passes, gae_lambda 0.9) -3.455 on the validation lattices against
+    # -9.768 for the defaults (the extremal rule: 0)
+    "QBM-Regret-32x32-v0": {
+        "maskable_ppo": {
+            "learning_rate": 0.001663836705688093,
+            "clip_range": 0.3,
+            "n_epochs": 3,
+            "ent_coef": 1e-4,
+            "n_steps": 64,
+            "gae_lambda": 0.9,
+        }
+    },
     # docs/tuning/steps32.json: 12 trials of 2e4 env steps; the defaults (trial 0, -70.0 on
     # the validation lattices) beat every searched trial (the next best -71.0), so
     # QBM-Steps-32x32-v0 trains with train()'s defaults and has no entry.
