@@ -41,8 +41,9 @@ DEMO_SEED = 500_000
 #: input whose smallest value the baseline breaks.
 LINEAR_RULES = {"smallest_threshold": "log_threshold", "extremal": "log_y"}
 #: Passes over the demonstrations: the value alone after a closed form; policy and value in a
-#: cross-entropy clone (30 passes left the clone of ``steps_optimum`` on QBM-Steps-32x32-v0
-#: at cross-entropy 1.5 and 67-93 bonds; 100 passes over 8 episodes break 64, the optimum).
+#: cross-entropy clone (30 passes over 126 states left the clone of ``steps_optimum`` on
+#: QBM-Steps-32x32-v0 at 1.5 nats and 67-93 bonds; 100 passes over 504 states, 32 episodes,
+#: reach 0.7 nats and break 64, the optimum, docs/agents.md).
 VALUE_EPOCHS = 10
 CLONE_EPOCHS = 100
 
