@@ -337,10 +337,11 @@ def parse_study(raw: Mapping[str, Any]) -> Study:
     runs_on = {a.name: a.tasks for a in agents}
     for i, task in enumerate(tasks):
         for name in task.agent_hyperparameters:
-            if runs_on[name] is not None and task.name not in runs_on[name]:
+            own = runs_on[name]
+            if own is not None and task.name not in own:
                 raise StudyError(
                     f"tasks[{i}].agents.{name}: agent {name!r} does not train on task "
-                    f"{task.name!r} (its tasks: {list(runs_on[name])})"
+                    f"{task.name!r} (its tasks: {list(own)})"
                 )
     zoo = bool(_flag("training.zoo", tr.get("zoo", False)))
     if zoo or any(a.zoo for a in agents):
