@@ -63,7 +63,9 @@ def thermal_section(ens: Ensembles) -> list[str]:
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     thermal_lines: list[Mapping[str, Any]] = []
-    default_stats: dict[tuple[str, float], tuple[float | None, float | None, int]] = {}
+    default_stats: dict[str, dict[float, tuple[float | None, float | None, int]]] = {
+        rule: {} for rule in RULES
+    }
     for rule in RULES:
         for temperature in (0.0, *temperatures):
             chosen = ens.select(THERMAL_SIZE, rule, temperature=temperature)
@@ -71,7 +73,7 @@ def thermal_section(ens: Ensembles) -> list[str]:
                 continue
             if temperature > 0:
                 thermal_lines += chosen
-            default_stats[(rule, temperature)] = metric_stat(chosen, "default")
+            default_stats[rule][temperature] = metric_stat(chosen, "default")
             nb = mean_se(ln["paper"]["n_broken"] for ln in chosen)
             cl = mean_se(ln["paper"]["chemical_length"] for ln in chosen)
             cpu = mean_se(float(ln.get("cpu_time", 0.0)) for ln in chosen)
@@ -81,7 +83,7 @@ def thermal_section(ens: Ensembles) -> list[str]:
             row = [rule, temperature_text(temperature), str(len(chosen))]
             row.append(fmt_mean(nb[0], nb[1], 1))
             row += [
-                fmt_mean(*default_stats[(rule, temperature)][:2]),
+                fmt_mean(*default_stats[rule][temperature][:2]),
                 fmt_mean(*metric_stat(chosen, "random")[:2]),
             ]
             row += [fmt_mean(*metric_stat(chosen, "default", m)[:2]) for m in ("D_B", "D_C")]
@@ -104,18 +106,18 @@ def thermal_section(ens: Ensembles) -> list[str]:
 
 
 def family_findings(
-    default_stats: Mapping[tuple[str, float], tuple[float | None, float | None, int]],
+    default_stats: Mapping[str, Mapping[float, tuple[float | None, float | None, int]]],
 ) -> list[str]:
     """Per reading, where along ``T`` the default ``D_f`` (``default_stats``: the section's
-    mean, standard error and count per reading and ``T``) leaves the extremal rule's (by at
+    mean, standard error and count per reading, then per ``T``) leaves the extremal rule's (by at
     least 3 standard errors of the difference) and where it comes within 3 of the
     stochastic Born model's; every number computed here."""
     out = []
     for rule in RULES:
         stats = {
             t: (m, se, n)
-            for (r, t), (m, se, n) in sorted(default_stats.items(), key=lambda kv: kv[0][1])
-            if r == rule and m is not None and se
+            for t, (m, se, n) in sorted(default_stats.get(rule, {}).items())
+            if m is not None and se
         }
         if 0.0 not in stats or math.inf not in stats or len(stats) < 3:
             continue
