@@ -774,3 +774,47 @@ def test_learning_curves_leave_out_an_unfinished_training(tmp_path):
             (run / "training.json").write_text("{}")
     curves = learning_curves(study, study.tasks[0], tmp_path)
     assert curves == {"good/s0": [[70.0, -70.0]]}
+
+
+def test_a_task_evaluated_on_a_subset_of_the_held_out_seeds(tmp_path):
+    """A task's own ``evaluation_seeds`` (long episodes) plan, count and pool on those only;
+    a baseline shared by tasks on one lattice plays the union of their seeds, once."""
+    import tomllib
+
+    from agents.study import lattice_group
+    from agents.study.plan import plan_jobs
+    from agents.study.report import status_markdown
+    from agents.study.statistics import policy_episodes
+    from agents.study.store import EpisodeStore
+
+    second = (
+        '[[tasks]]\nname = "regret-a"\nreward = "regret"\nmodel = { width = 8, height = 8 }\n'
+        'evaluation_seeds = "10-12"\n\n[[tasks]]'
+    )
+    refs = 'references = ["steps_optimum"]'
+    text = FAKE.replace("[[tasks]]", second, 1)
+    text = text.replace(refs, refs + "\nevaluation_seeds = [0, 1, 2, 3, 4]", 1)
+    study = parse_study(tomllib.loads(text))
+    regret, steps_a, steps_b = study.tasks
+    assert study.eval_seeds_of(regret) == (10, 11, 12)
+    assert study.eval_seeds_of(steps_a) == (0, 1, 2, 3, 4)
+    assert study.eval_seeds_of(steps_b) == tuple(range(20))
+    episodes, trainings = plan_jobs(study, tmp_path, EpisodeStore(tmp_path / "episodes.jsonl"))
+    by_job = {(j.group, j.spec): list(j.seeds) for j in episodes}
+    group = lattice_group(steps_a.config)
+    assert by_job[(group, "extremal")] == [0, 1, 2, 3, 4, 10, 11, 12]
+    assert by_job[("steps-a", "steps_optimum")] == [0, 1, 2, 3, 4]
+    assert by_job[(lattice_group(steps_b.config), "random")] == list(range(20))
+    assert [len(j.evaluation.seeds) for j in trainings if "/regret-a/" in j.run_dir] == [3] * 10
+    # every seed played: the subset's tasks count, pool and report their own seeds only
+    study_full = parse_study(tomllib.loads(FAKE))
+    records, _ = _fake_records(study_full, np.random.default_rng(1))
+    records = [dict(r, group="regret-a") if r["group"] == "steps-a" else r for r in records]
+    by_policy, _ = policy_episodes(study, regret, records)
+    assert sorted(by_policy["extremal"]) == [10, 11, 12]
+    assert sorted(by_policy["good/s0"]) == [10, 11, 12]
+    status = status_markdown(study, records)
+    assert "| regret-a | extremal | 3/3 seeds |  |" in status
+    assert "| regret-a | good | 5/5 trainings |  |" in status
+    with pytest.raises(StudyError, match=r"tasks\[0\].evaluation_seeds: \[20\] not among"):
+        parse_study(tomllib.loads(text.replace('"10-12"', '"18-20"')))

@@ -96,7 +96,7 @@ def score_matrices(
             runs = []
             for seed in study.train_seeds:
                 eps = by_policy.get(f"{agent.name}/s{seed}", {})
-                if len(eps) == len(study.eval_seeds):
+                if len(eps) == len(study.eval_seeds_of(task)):
                     ret = np.mean([episode_return(r, task.reward) for r in eps.values()])
                     runs.append((ret - low) / (high - low))
             if len(runs) >= 2:

@@ -39,6 +39,7 @@ TASK_KEYS = (
     "priority",
     "hyperparameters",
     "agents",
+    "evaluation_seeds",
 )
 #: Arguments of ``agents.train.train`` that the study sets itself (the rest a config may set;
 #: ``reward`` there is the *training* reward, e.g. a shaped one: the study always reports the
@@ -84,7 +85,8 @@ class Task:
     training discount unless a ``hyperparameters`` table sets another.
     ``hyperparameters``: training keywords of this task (over the study's defaults);
     ``agent_hyperparameters``: per agent name, keywords of that agent on this task (over
-    everything else).
+    everything else); ``evaluation_seeds``: the held-out seeds of this task, a subset of the
+    study's (``None``: all of them), for a task whose episodes are too long for all.
     """
 
     name: str
@@ -98,6 +100,7 @@ class Task:
     gamma: float = 1.0
     hyperparameters: dict[str, Any] = field(default_factory=dict)
     agent_hyperparameters: dict[str, dict[str, Any]] = field(default_factory=dict)
+    evaluation_seeds: tuple[int, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -122,6 +125,10 @@ class Study:
         if agent is not None and agent.timesteps is not None:
             return agent.timesteps
         return task.timesteps if task.timesteps is not None else self.timesteps
+
+    def eval_seeds_of(self, task: Task) -> tuple[int, ...]:
+        """The held-out seeds ``task`` is evaluated on: its own subset, else the study's."""
+        return task.evaluation_seeds if task.evaluation_seeds is not None else self.eval_seeds
 
     def baselines_of(self, task: Task) -> tuple[str, ...]:
         """The task's own baselines (if it names them) or the study's."""
@@ -314,6 +321,15 @@ def parse_study(raw: Mapping[str, Any]) -> Study:
             _check_spec(f"{where}.references", spec)
         steps = t.get("timesteps")
         own = t.get("baselines")
+        own_seeds = None
+        if t.get("evaluation_seeds") is not None:
+            own_seeds = _seeds(f"{where}.evaluation_seeds", t["evaluation_seeds"])
+            outside = sorted(set(own_seeds) - set(eval_seeds))
+            if outside:
+                raise StudyError(
+                    f"{where}.evaluation_seeds: {outside[:5]} not among evaluation.seeds "
+                    "(a task's held-out seeds are a subset of the study's)"
+                )
         tasks.append(
             Task(
                 t["name"],
@@ -327,6 +343,7 @@ def parse_study(raw: Mapping[str, Any]) -> Study:
                 gamma,
                 _hyper(f"{where}.hyperparameters", t.get("hyperparameters")),
                 per_agent,
+                own_seeds,
             )
         )
     task_names = [t.name for t in tasks]

@@ -26,20 +26,25 @@ def plan_jobs(study: Study, out: Path, store: EpisodeStore) -> tuple[list[Any], 
     # the reference answers first, then the baselines (each lattice's extremal rule first)
     for task in study.tasks:
         for spec in task.references:
-            seeds = store.missing(task.name, spec, study.eval_seeds)
+            seeds = store.missing(task.name, spec, study.eval_seeds_of(task))
             if seeds:
                 env = {"reward": task.reward}
                 episode_jobs.append(
                     EpisodeJob(task.config.to_dict(), spec, spec, seeds, env, task.name)
                 )
+    # a baseline plays once per lattice, on the union of its tasks' held-out seeds
+    wanted: dict[tuple[str, str], tuple[Any, set[int]]] = {}
     for task in study.tasks:
         group = lattice_group(task.config)
         for spec in study.baselines_of(task):
-            seeds = store.missing(group, spec, study.eval_seeds)
-            if seeds:
-                job = EpisodeJob(task.config.to_dict(), spec, spec, seeds, {}, group)
-                if all(j.group != group or j.spec != spec for j in episode_jobs):
-                    episode_jobs.append(job)
+            _, seen = wanted.setdefault((group, spec), (task.config, set()))
+            seen.update(study.eval_seeds_of(task))
+    for (group, spec), (config, union) in wanted.items():
+        if any(j.group == group and j.spec == spec for j in episode_jobs):
+            continue  # a task's reference on its own lattice group already
+        seeds = store.missing(group, spec, [s for s in study.eval_seeds if s in union])
+        if seeds:
+            episode_jobs.append(EpisodeJob(config.to_dict(), spec, spec, seeds, {}, group))
     train_jobs: list[TrainJob] = []
     # seed-major, like the experiment runner: a run stopped early has every task's first
     # seeds rather than all seeds of the first task; the level of a (task, agent) pair is
@@ -50,7 +55,7 @@ def plan_jobs(study: Study, out: Path, store: EpisodeStore) -> tuple[list[Any], 
         for task, agent in [(t, a) for t, a in pairs if t.priority + a.priority == level]:
             run = out / task.name / "train" / f"{agent.name}-s{seed}"
             label = f"{agent.name}/s{seed}"
-            seeds = store.missing(task.name, label, study.eval_seeds)
+            seeds = store.missing(task.name, label, study.eval_seeds_of(task))
             trained = (run / "env_options.json").is_file() and (run / "training.json").is_file()
             if trained and not seeds:
                 continue

@@ -88,8 +88,8 @@ def write_report(
         log("agents.study: no figures (matplotlib is not installed: pip install 'qbm_env[plot]')")
     summary: dict[str, Any] = {"tasks": {}, "costs": dict(costs)}
     report = ["# RL study", ""]
-    first = study.eval_seeds[0]
     for task in study.tasks:
+        seeds = study.eval_seeds_of(task)
         folder = out / task.name
         folder.mkdir(parents=True, exist_ok=True)
         rows, fit = task_rows(study, task, records)
@@ -97,7 +97,7 @@ def write_report(
         header = (
             f"## {task.name}: reward {task.reward!r}, {c.width}x{c.height} {c.boundary}, "
             f"eta={c.eta:g}, a={c.a:g}, beta={c.beta:g}, interface={c.interface}\n\n"
-            f"{len(study.eval_seeds)} held-out seeds ({study.eval_seeds[0]}..), "
+            f"{len(seeds)} held-out seeds ({seeds[0]}..), "
             f"D_f fitted over {fit}."
         )
         tables = markdown_tables(rows, task.references)
@@ -119,7 +119,7 @@ def write_report(
             if curves:
                 save_curves(curves, folder / "curves.png", f"{task.name}: training return")
                 report.append(f"![learning curves]({task.name}/curves.png)\n")
-            shown = _crack_records(study, task, records, first)
+            shown = _crack_records(study, task, records, seeds[0])
             if shown:
                 save_figure(shown, c, folder / "cracks.png")
                 report.append(f"![cracks]({task.name}/cracks.png)\n")
@@ -253,10 +253,10 @@ def status_markdown(study: Study, records: Sequence[dict[str, Any]]) -> str:
     and the fixed policies played, and what is left (which the same command runs)."""
     from agents.study.statistics import policy_episodes
 
-    total = len(study.eval_seeds)
     out = ["| task | policy | done | left |", "| --- | --- | --- | --- |"]
     left_any = []
     for task in study.tasks:
+        total = len(study.eval_seeds_of(task))
         by_policy, _ = policy_episodes(study, task, records)
         for spec in [*task.references, *study.baselines_of(task)]:
             n = len(by_policy.get(spec, {}))

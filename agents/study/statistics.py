@@ -47,7 +47,7 @@ def policy_episodes(
     """
     group = lattice_group(task.config)
     baselines = study.baselines_of(task)
-    seeds = set(study.eval_seeds)
+    seeds = set(study.eval_seeds_of(task))
     by_policy: dict[str, dict[int, dict[str, Any]]] = {}
     for r in records:
         if r["seed"] not in seeds:
