@@ -337,6 +337,7 @@ def train(
     shaping: bool = False,
     warm_start: str | None = None,
     warm_start_episodes: int = 2,
+    warm_start_scale: float | None = None,
     clip_range: float = CLIP_RANGE,
     callbacks: Sequence[Any] = (),
     hyperparameters_source: str = "arguments",
@@ -366,7 +367,9 @@ def train(
     ``warm_start`` names a baseline policy (``"smallest_threshold"``): before PPO trains, the
     policy is cloned from ``warm_start_episodes`` of its episodes and the value fitted to
     their returns (:mod:`agents.warmstart`; ``smallest_threshold`` and ``extremal`` on a
-    SlotPolicy are written in closed form); the fit is recorded in ``training.json``.
+    SlotPolicy are written in closed form, with logits ``-warm_start_scale`` times the rule's
+    input: 30 by default, larger samples closer to the rule); the fit is recorded in
+    ``training.json``.
 
     ``checkpoints`` models are saved on the way (0: none); ``callbacks`` are further SB3
     callbacks of ``learn()`` (:mod:`agents.tune` reports to Optuna through one).
@@ -389,6 +392,10 @@ def train(
         from agents.policies import make_policy
 
         make_policy(warm_start)  # an unknown name fails before anything is built
+    if warm_start_scale is not None:
+        from agents.warmstart import check_scale
+
+        check_scale(warm_start, warm_start_scale)
     env_options = env_options_for(algo, observation, reward, capacity, k)
     if shaping:
         env_options["reward"] = weights
@@ -461,7 +468,14 @@ def train(
                 from agents.warmstart import warm_start_model
 
                 warm = warm_start_model(
-                    model, warm_start, config, env_options, seed, warm_start_episodes, gamma
+                    model,
+                    warm_start,
+                    config,
+                    env_options,
+                    seed,
+                    warm_start_episodes,
+                    gamma,
+                    scale=warm_start_scale,
                 )
             model.set_logger(configure(str(staging), ["csv"] + (["stdout"] if verbose else [])))
             save_freq = max(1, timesteps // (max(1, checkpoints) * n_envs))
@@ -646,6 +660,13 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         help="episodes of the baseline cloned by --warm-start [2]",
     )
     parser.add_argument(
+        "--warm-start-scale",
+        type=float,
+        default=None,
+        help="sharpness of a closed-form warm start (smallest_threshold, extremal): "
+        "logits -SCALE times the rule's input [30]",
+    )
+    parser.add_argument(
         "--reward", default=None, help="reward preset (the task's with --env) [regret]"
     )
     parser.add_argument("--capacity", type=int, default=None, help="interface slots")
@@ -687,6 +708,7 @@ TUNABLE = (
     "hidden",
     "warm_start",
     "warm_start_episodes",
+    "warm_start_scale",
 )
 
 

@@ -17,7 +17,10 @@ scores the weakest-threshold bond highest, so its most likely action is the base
 (``extremal``: the same on ``log_y``). For those pairs :func:`set_linear_rule` writes that
 closed form (:data:`LINEAR_RULES`), and :func:`clone` fits the value only; any other baseline
 or policy is cloned by cross-entropy.
-``s`` (``scale``) sets how sharp the cloned policy samples: 30 by default.
+``s`` (``scale``) sets how sharp the cloned policy samples: :data:`SCALE` by default. PPO
+keeps a sharper closed form more closely: at 300 the regret-32 warm start, 2e4 PPO steps
+with a small step, still breaks the extremal rule's bonds where at 30 it drifts (measured,
+docs/agents.md).
 
 The demonstrations are played on realizations :data:`DEMO_SEED` ``+ 100 * seed + i``,
 apart from the training envs' first realizations (``seed, seed + 1, ...``) and from the
@@ -46,9 +49,23 @@ LINEAR_RULES = {"smallest_threshold": "log_threshold", "extremal": "log_y"}
 #: reach 0.7 nats and break 64, the optimum, docs/agents.md).
 VALUE_EPOCHS = 10
 CLONE_EPOCHS = 100
+#: Default sharpness of a closed form (:func:`set_linear_rule`).
+SCALE = 30.0
 
 
-def set_linear_rule(model: Any, spec: str, scale: float = 30.0) -> bool:
+def check_scale(spec: str | None, scale: Any) -> float:
+    """``scale`` as a float > 0 for a closed-form warm start; ``ValueError`` otherwise."""
+    if spec not in LINEAR_RULES:
+        raise ValueError(
+            f"warm_start_scale={scale!r}: applies to a closed-form warm start "
+            f"({sorted(LINEAR_RULES)}), not warm_start={spec!r}"
+        )
+    if isinstance(scale, bool) or not isinstance(scale, int | float) or not 0 < scale < np.inf:
+        raise ValueError(f"warm_start_scale={scale!r}: must be a number > 0")
+    return float(scale)
+
+
+def set_linear_rule(model: Any, spec: str, scale: float = SCALE) -> bool:
     """Write baseline ``spec`` into a SlotPolicy as its closed form; False if it has none.
 
     The linear path gets weight ``-scale`` on the baseline's input (:data:`LINEAR_RULES`),
@@ -83,6 +100,7 @@ def warm_start_model(
     seed: int,
     episodes: int,
     gamma: float,
+    scale: float | None = None,
 ) -> dict[str, Any]:
     """Warm start ``model`` from baseline ``spec`` (what :func:`agents.train.train` does).
 
@@ -94,9 +112,17 @@ def warm_start_model(
     """
     seeds = [DEMO_SEED + 100 * seed + i for i in range(episodes)]
     demos = demonstrations(spec, config, env_options, seeds, gamma)
-    closed = set_linear_rule(model, spec)
+    sharp = SCALE if scale is None else check_scale(spec, scale)
+    closed = set_linear_rule(model, spec, sharp)
+    if scale is not None and not closed:
+        raise ValueError(
+            f"warm_start_scale={scale!r}: the policy has no closed form of {spec!r} "
+            "(a SlotPolicy has)"
+        )
     record: dict[str, Any] = {"policy": spec, "seeds": seeds, "states": len(demos)}
     record["method"] = "closed form, value fitted" if closed else "cross-entropy"
+    if closed:
+        record["scale"] = sharp
     record.update(
         clone(
             model,

@@ -72,6 +72,31 @@ def test_train_records_the_warm_start(tmp_path):
     assert warm["agreement"] == 1.0
 
 
+def test_a_closed_form_at_another_scale_is_as_sharp_as_asked(tmp_path):
+    """``warm_start_scale`` sets the closed form's logits (``-scale`` times the rule's
+    input), recorded in training.json; the deterministic choice stays the baseline's."""
+    import torch
+    from sb3_contrib import MaskablePPO
+
+    kwargs = {"timesteps": 16, "n_steps": 16, "batch_size": 16, "n_envs": 1, "reward": "regret"}
+    path = train(TINY, tmp_path / "run", warm_start="extremal", warm_start_scale=300, **kwargs)
+    warm = json.loads((tmp_path / "run" / "training.json").read_text())["warm_start"]
+    assert warm["scale"] == 300.0 and warm["method"] == "closed form, value fitted"
+    default = train(
+        TINY, tmp_path / "default", warm_start="extremal", learning_rate=1e-12, **kwargs
+    )
+    assert (
+        json.loads((tmp_path / "default" / "training.json").read_text())["warm_start"]["scale"]
+        == 30.0
+    )
+    policy = MaskablePPO.load(default).policy
+    keys = policy.features_extractor.keys
+    weight = policy.skip.weight.detach()[0]
+    # a learning rate of 1e-12 leaves the closed form as written
+    assert torch.allclose(weight[keys.index("log_y")], torch.tensor(-30.0), atol=1e-6)
+    assert MaskablePPO.load(path).policy.skip.weight.detach()[0, keys.index("log_y")] < -299
+
+
 def test_cross_entropy_clone_moves_the_policy_towards_the_baseline(tmp_path):
     """A baseline without a closed form is cloned by cross-entropy: the fit agrees with it on
     more demonstrated states than the untrained policy does."""
@@ -129,6 +154,10 @@ def test_demonstrations_keep_every_stride_th_state_with_its_return_to_go():
         ({"warm_start": "nope"}, "policy 'nope': must be one of"),
         ({"warm_start": "extremal", "warm_start_episodes": 0}, "warm_start_episodes=0"),
         ({"warm_start": "extremal", "warm_start_episodes": True}, "warm_start_episodes=True"),
+        ({"warm_start": "extremal", "warm_start_scale": 0}, "warm_start_scale=0: must be"),
+        ({"warm_start": "extremal", "warm_start_scale": True}, "warm_start_scale=True"),
+        ({"warm_start": "steps_optimum", "warm_start_scale": 300}, "closed-form warm start"),
+        ({"warm_start_scale": 300}, "not warm_start=None"),
     ],
 )
 def test_train_rejects_a_bad_warm_start_before_building_anything(tmp_path, options, message):
@@ -147,8 +176,13 @@ def test_train_command_warm_starts(tmp_path, capsys):
     assert qbm(argv) == 0
     warm = json.loads((run / "training.json").read_text())["warm_start"]
     assert warm["policy"] == "smallest_threshold" and warm["seeds"] == [500_000]
+    assert warm["scale"] == 30.0
+    assert qbm([*argv, "--warm-start-scale", "100"]) == 0
+    assert json.loads((run / "training.json").read_text())["warm_start"]["scale"] == 100.0
     assert qbm([*common, *small, "--warm-start", "bogus"]) == 2
     assert "policy 'bogus'" in capsys.readouterr().err
+    assert qbm([*common, *small, "--warm-start-scale", "100"]) == 2
+    assert "warm_start_scale=100.0: applies to a closed-form" in capsys.readouterr().err
     assert qbm([*common, *small]) == 0
     assert json.loads((run / "training.json").read_text())["warm_start"] is None
 

@@ -204,6 +204,7 @@ _HYPER_CHECKS: dict[str, tuple[Any, str]] = {
     "shaping": (lambda v: isinstance(v, bool), "true or false"),
     "warm_start": (lambda v: v is None or isinstance(v, str), "a baseline policy name"),
     "warm_start_episodes": (lambda v: _is_int(v) and v >= 1, "an integer >= 1"),
+    "warm_start_scale": (lambda v: _is_real(v) and v > 0, "a number > 0"),
 }
 
 
