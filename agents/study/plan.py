@@ -40,8 +40,6 @@ def plan_jobs(study: Study, out: Path, store: EpisodeStore) -> tuple[list[Any], 
             _, seen = wanted.setdefault((group, spec), (task.config, set()))
             seen.update(study.eval_seeds_of(task))
     for (group, spec), (config, union) in wanted.items():
-        if any(j.group == group and j.spec == spec for j in episode_jobs):
-            continue  # a task's reference on its own lattice group already
         seeds = store.missing(group, spec, [s for s in study.eval_seeds if s in union])
         if seeds:
             episode_jobs.append(EpisodeJob(config.to_dict(), spec, spec, seeds, {}, group))
