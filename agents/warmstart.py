@@ -55,13 +55,13 @@ SCALE = 30.0
 
 def check_scale(spec: str | None, scale: Any) -> float:
     """``scale`` as a float > 0 for a closed-form warm start; ``ValueError`` otherwise."""
+    if isinstance(scale, bool) or not isinstance(scale, int | float) or not 0 < scale < np.inf:
+        raise ValueError(f"warm_start_scale={scale!r}: must be a number > 0")
     if spec not in LINEAR_RULES:
         raise ValueError(
             f"warm_start_scale={scale!r}: applies to a closed-form warm start "
             f"({sorted(LINEAR_RULES)}), not warm_start={spec!r}"
         )
-    if isinstance(scale, bool) or not isinstance(scale, int | float) or not 0 < scale < np.inf:
-        raise ValueError(f"warm_start_scale={scale!r}: must be a number > 0")
     return float(scale)
 
 

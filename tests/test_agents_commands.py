@@ -98,6 +98,8 @@ BAD = {
         "--shaping": [None],
         "--warm-start": ["nope"],
         "--clip-range": ["0", "-1", "nan"],
+        # a number > 0, and only with a closed-form --warm-start (none here)
+        "--warm-start-scale": ["0", "-1", "nan", "inf", "300"],
         "--warm-start-episodes": ["0"],  # the default reward, regret, has no strength term to shape
     },
     "evaluate": {
