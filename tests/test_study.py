@@ -672,6 +672,12 @@ def test_an_agent_of_some_tasks_trains_there_only_and_aggregates_over_them(tmp_p
     records, _ = _fake_records(
         study, np.random.default_rng(5), run_spread=0.2, offsets={"warm": -6.0}
     )
+    # runs of an agent taken off a task (left in the folder) are not among the task's rows
+    from agents.study.statistics import task_rows
+
+    rows, _ = task_rows(study, study.tasks[1], records)
+    assert not [r for r in rows if r["policy"].startswith("warm")]
+    assert [r for r in task_rows(study, study.tasks[0], records)[0] if r["policy"] == "warm"]
     records = [
         r for r in records if not (r["policy"].startswith("warm") and r["group"] == "steps-b")
     ]

@@ -21,7 +21,7 @@ def learning_curves(study: Study, task: Task, out: Path) -> dict[str, list[list[
     ``c`` steps ends at ``n * c`` env steps of the run.
     """
     curves: dict[str, list[list[float]]] = {}
-    for agent in study.agents:
+    for agent in study.agents_of(task):
         for seed in study.train_seeds:
             run = out / task.name / "train" / f"{agent.name}-s{seed}"
             if not (run / "training.json").is_file():
@@ -77,7 +77,7 @@ def _crack_records(
     group = lattice_group(task.config)
     baselines = study.baselines_of(task)
     wanted = list(baselines) + list(task.references)
-    wanted += [f"{a.name}/s{study.train_seeds[0]}" for a in study.agents]
+    wanted += [f"{a.name}/s{study.train_seeds[0]}" for a in study.agents_of(task)]
     found = {}
     for r in records:
         if r["seed"] == seed and r["policy"] in wanted:

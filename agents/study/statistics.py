@@ -54,10 +54,13 @@ def policy_episodes(
             continue
         if (r["group"] == group and r["spec"] in baselines) or (r["group"] == task.name):
             by_policy.setdefault(r["policy"], {})[r["seed"]] = r
+    # only the agents the config trains on this task (a folder may hold runs of an agent
+    # taken off it since)
+    agents = study.agents_of(task)
     order = list(baselines) + list(task.references)
-    for agent in study.agents:
+    for agent in agents:
         order += [f"{agent.name}/s{s}" for s in study.train_seeds] + [agent.name]
-    for agent in study.agents:
+    for agent in agents:
         runs = [by_policy.get(f"{agent.name}/s{s}", {}) for s in study.train_seeds]
         if sum(bool(run) for run in runs) > 1:
             pooled: dict[int, list[dict[str, Any]]] = {}
