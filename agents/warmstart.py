@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from agents import checks
 from agents.policies import make_policy
 from qbm_env.config import QBMConfig
 from qbm_env.envs.qbm import QBMEnv
@@ -55,14 +56,13 @@ SCALE = 30.0
 
 def check_scale(spec: str | None, scale: Any) -> float:
     """``scale`` as a float > 0 for a closed-form warm start; ``ValueError`` otherwise."""
-    if isinstance(scale, bool) or not isinstance(scale, int | float) or not 0 < scale < np.inf:
-        raise ValueError(f"warm_start_scale={scale!r}: must be a number > 0")
+    value = checks.number("warm_start_scale", scale, 0.0, low_open=True)
     if spec not in LINEAR_RULES:
         raise ValueError(
             f"warm_start_scale={scale!r}: applies to a closed-form warm start "
             f"({sorted(LINEAR_RULES)}), not warm_start={spec!r}"
         )
-    return float(scale)
+    return value
 
 
 def set_linear_rule(model: Any, spec: str, scale: float = SCALE) -> bool:
@@ -110,9 +110,9 @@ def warm_start_model(
     (:data:`CLONE_EPOCHS` passes). Returns the record
     of ``training.json``: the baseline, seeds, states, method and the fit of :func:`clone`.
     """
+    sharp = SCALE if scale is None else check_scale(spec, scale)
     seeds = [DEMO_SEED + 100 * seed + i for i in range(episodes)]
     demos = demonstrations(spec, config, env_options, seeds, gamma)
-    sharp = SCALE if scale is None else check_scale(spec, scale)
     closed = set_linear_rule(model, spec, sharp)
     if scale is not None and not closed:
         raise ValueError(
