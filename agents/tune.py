@@ -11,14 +11,16 @@ envs' first realizations ``seed, seed + 1, ...``). As in rl-zoo3, each training 
 ``--evaluations`` times on its way and stopped early when the median pruner says its
 intermediate value is below the median of the earlier trials at the same step.
 
-Fixed options (``--warm-start``, ``--algo``, ``--observation``, ``--shaping``, ``--n-envs``)
-hold for every trial. Into ``--out`` go ``trials.json`` (the search space, the fixed options,
-and every trial: number, state, parameters, intermediate and final values, CPU time),
-``trials.csv`` (one row per trial), ``best.json`` (the best trial's :func:`agents.train.train`
-keywords, the form :mod:`agents.zoo` checks in) and the trainings under ``trial_NNN/``; all
-written through :func:`qbm_env.files.atomic_write` after every trial. Running the command
-again on the same folder resumes: the recorded trials are given back to the sampler and only
-the missing ones run. The first trial is always the defaults of ``qbm train`` (an enqueued
+Fixed options (``--warm-start`` with ``--warm-start-episodes`` and ``--warm-start-scale``,
+``--algo``, ``--observation``, ``--shaping``, ``--n-envs``) hold for every trial. Into
+``--out`` go ``trials.json`` (the search space, the fixed options, and every trial: number,
+state, parameters, intermediate and final values, CPU time), ``trials.csv`` (one row per
+trial), ``best.json`` (the best trial's :func:`agents.train.train` keywords, the form
+:mod:`agents.zoo` checks in), ``sampler.pkl`` (the sampler with its random state) and the
+trainings under ``trial_NNN/``; all written through :func:`qbm_env.files.atomic_write` after
+every trial. Running the command again on the same folder resumes: the recorded trials are
+given back to the pickled sampler and only the missing ones run, drawn as an uninterrupted
+search would draw them. The first trial is always the defaults of ``qbm train`` (an enqueued
 trial), so the table shows whether the search beats them.
 """
 
@@ -43,6 +45,8 @@ from qbm_env.files import atomic_write, output_folder
 
 #: Validation seeds of the trials (see the module docstring).
 VALIDATION_SEEDS = tuple(range(200_000, 200_005))
+#: The sampler's pickled state in a tuning folder (:func:`_save_sampler`).
+SAMPLER_FILE = "sampler.pkl"
 #: The search space: name -> choices (categorical, as rl-zoo3's PPO sampler) or
 #: ``("log", low, high)`` (log-uniform).
 SPACE: dict[str, Any] = {
@@ -178,6 +182,42 @@ def _restore(optuna: Any, study: Any, recorded: list[dict[str, Any]]) -> None:
         )
 
 
+def _save_sampler(out: Path, study: Any) -> None:
+    """Pickle the sampler with the number of trials it has drawn (``sampler.pkl``).
+
+    The sampler's random state is part of the search: a sampler made afresh on resume would
+    draw again what the first trials drew (a resumed search would repeat them). Pickling it
+    is how Optuna's FAQ makes a resumed search draw what an uninterrupted one would.
+    Written before ``trials.json``.
+    """
+    import pickle
+
+    with atomic_write(out / SAMPLER_FILE, "wb") as fh:
+        pickle.dump({"trials": len(study.trials), "sampler": study.sampler}, fh)
+
+
+def _load_sampler(out: Path, recorded: int) -> Any:
+    """The sampler pickled after the last recorded trial (or after one more, whose record was
+    not written: its draws are then skipped, none repeated); ``ValueError`` without one."""
+    import pickle
+
+    path = out / SAMPLER_FILE
+    if not path.exists():
+        raise ValueError(
+            f"{out}: {recorded} trial(s) recorded without the sampler's state ({SAMPLER_FILE}, "
+            "written since the tuner pickles its sampler); resumed, the search would draw "
+            "its first trials again: use another --out"
+        )
+    with open(path, "rb") as fh:
+        state = pickle.load(fh)
+    if state["trials"] not in (recorded, recorded + 1):
+        raise ValueError(
+            f"{path}: the sampler's state follows {state['trials']} trial(s), trials.json "
+            f"records {recorded}; use another --out"
+        )
+    return state["sampler"]
+
+
 def _best_and_defaults(
     trials: Sequence[dict[str, Any]],
 ) -> tuple[dict[str, Any] | None, dict[str, Any] | None]:
@@ -283,8 +323,10 @@ def tune(
     (or ``"QBM-v0"``: ``config`` as given, with ``fixed["reward"]``). Trial ``i`` trains with
     seed ``seed``; the sampler is seeded with ``seed`` too.
     """
+    from agents import checks
     from agents.policies import make_policy
     from agents.train import env_options_for, resolve_task, train
+    from agents.warmstart import check_scale
     from qbm_env.envs.rewards import reward_weights
 
     optuna = _optuna()
@@ -303,6 +345,10 @@ def tune(
         raise ValueError(f"shaping: the task's reward {reward!r} has no strength term to shape")
     if fixed.get("warm_start") is not None:
         make_policy(fixed["warm_start"])
+    if "warm_start_episodes" in fixed:
+        checks.integer("warm_start_episodes", fixed["warm_start_episodes"], 1)
+    if "warm_start_scale" in fixed:
+        check_scale(fixed.get("warm_start"), fixed["warm_start_scale"])
     env_options = env_options_for(
         fixed["algo"],
         fixed.get("observation"),
@@ -336,6 +382,7 @@ def tune(
         if {k: previous.get(k) for k in header} != header:
             raise ValueError(f"{path}: recorded for other settings; use another --out")
         _restore(optuna, study, previous["trials"])
+        study.sampler = _load_sampler(run, len(study.trials))
     if not study.trials:
         study.enqueue_trial(DEFAULTS)
 
@@ -375,6 +422,7 @@ def tune(
     finished = [t for t in study.trials if t.state.name in ("COMPLETE", "PRUNED")]
     for _ in range(max(0, trials - len(finished))):
         study.optimize(objective, n_trials=1)
+        _save_sampler(run, study)
         save(run, header, study)
     return save(run, header, study)
 
@@ -382,7 +430,7 @@ def tune(
 def configure_parser(parser: argparse.ArgumentParser) -> None:
     """Options of ``python -m agents.tune``, each checked as it is parsed."""
     from agents.choices import ALGOS
-    from qbm_env.arguments import folder, integer, nonempty, seed
+    from qbm_env.arguments import folder, integer, nonempty, number, seed
 
     parser.add_argument(
         "--env",
@@ -416,6 +464,18 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--seed", type=seed, default=0, help="training and sampler seed [0]")
     parser.add_argument("--warm-start", default=None, help="a baseline cloned before PPO")
+    parser.add_argument(
+        "--warm-start-episodes",
+        type=integer(1),
+        default=None,
+        help="demonstrations of --warm-start [train()'s 2]",
+    )
+    parser.add_argument(
+        "--warm-start-scale",
+        type=number(positive=True),
+        default=None,
+        help="sharpness of a closed-form --warm-start [30]",
+    )
     parser.add_argument("--shaping", action="store_true", help="potential-based strength shaping")
     parser.add_argument("--n-envs", type=integer(1), default=4, help="training envs [4]")
     parser.add_argument(
@@ -448,6 +508,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         fixed["observation"] = args.observation
     if args.warm_start is not None:
         fixed["warm_start"] = args.warm_start
+    for key in ("warm_start_episodes", "warm_start_scale"):
+        if getattr(args, key) is not None:
+            if args.warm_start is None:
+                parser.error(f"--{key.replace('_', '-')} needs --warm-start")
+            fixed[key] = getattr(args, key)
     if args.shaping:
         fixed["shaping"] = True
     try:

@@ -436,6 +436,9 @@ MODULE_BAD = {
         "--validation-seeds": ["5-1", "x"],
         "--seed": ["-1"],
         "--warm-start": ["nope"],
+        # without --warm-start, or out of range
+        "--warm-start-episodes": ["0", "x", "3"],
+        "--warm-start-scale": ["0", "nan", "3"],
         "--shaping": [None],  # the steps task has no strength term to shape
         "--n-envs": ["0"],
         "--out": ["", "{file}"],

@@ -52,6 +52,10 @@ def test_tune_records_every_trial_starts_from_the_defaults_and_resumes(tmp_path)
         ({"fixed": {"learning_rate": 1e-3}}, "are searched"),
         ({"trials": 0}, "trials=0"),
         ({"evaluations": 0}, "evaluations=0"),
+        ({"fixed": {"warm_start": "extremal", "warm_start_episodes": 0}}, "warm_start_episodes"),
+        # a cross-entropy clone has no closed form to sharpen
+        ({"fixed": {"warm_start": "steps_optimum", "warm_start_scale": 300}}, "closed-form"),
+        ({"fixed": {"warm_start": "extremal", "warm_start_scale": -1}}, "warm_start_scale"),
     ],
 )
 def test_tune_rejects_bad_options_before_training(tmp_path, options, message):
@@ -141,3 +145,52 @@ def test_the_report_is_the_recorded_search_as_a_table(tmp_path, capsys):
     assert "Best: trial 1, -65 (the defaults: -70); 2 completed, 1 pruned; 36 CPU s" in text
     assert main(["--report", "--out", str(tmp_path)]) == 0
     assert capsys.readouterr().out == text
+
+
+def _cheap_trials(monkeypatch):
+    """Trials without training: a trial's value is a function of its parameters."""
+    import math
+    from pathlib import Path
+
+    import sb3_contrib
+
+    import agents.train
+    import agents.tune
+
+    def train(config, run_dir, **kwargs):
+        Path(run_dir).mkdir(parents=True, exist_ok=True)
+        return Path(run_dir) / "model.zip"
+
+    monkeypatch.setattr(agents.train, "train", train)
+    monkeypatch.setattr(sb3_contrib.MaskablePPO, "load", lambda path, **kw: path)
+    seen = {}
+
+    def score(model, *args):
+        return -abs(math.log10(seen["lr"]) + 3.5)
+
+    real_sample = agents.tune.sample
+
+    def sample(trial):
+        params = real_sample(trial)
+        seen["lr"] = params["learning_rate"]
+        return params
+
+    monkeypatch.setattr(agents.tune, "sample", sample)
+    monkeypatch.setattr(agents.tune, "policy_return", score)
+
+
+def test_a_resumed_search_draws_what_an_uninterrupted_one_draws(tmp_path, monkeypatch):
+    # the sampler made afresh on resume used to draw its first random trial again
+    _cheap_trials(monkeypatch)
+    run = dict(timesteps=256, validation_seeds=[7], fixed=FIXED, config=TINY)
+    tune("QBM-v0", tmp_path / "whole", trials=6, **run)
+    for n in (2, 3, 5, 6):  # interrupted after 1, 2, 4 trials, then resumed
+        tune("QBM-v0", tmp_path / "parts", trials=n, **run)
+    whole = json.loads((tmp_path / "whole" / "trials.json").read_text())["trials"]
+    parts = json.loads((tmp_path / "parts" / "trials.json").read_text())["trials"]
+    assert [t["params"] for t in parts] == [t["params"] for t in whole]
+    assert len({json.dumps(t["params"], sort_keys=True) for t in whole}) == 6  # none repeated
+    # a folder recorded without the sampler's state refuses to resume
+    (tmp_path / "parts" / "sampler.pkl").unlink()
+    with pytest.raises(ValueError, match="without the sampler's state"):
+        tune("QBM-v0", tmp_path / "parts", trials=7, **run)
