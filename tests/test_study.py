@@ -456,7 +456,7 @@ def _fake_records(study, rng, run_spread=5.0, offsets=None):
         policies = [(p, p, lattice_group(task.config), 0.0) for p in ("extremal", "random")]
         policies += [("steps_optimum", "steps_optimum", task.name, 0.0)]
         for agent in study.agents:
-            for s in study.train_seeds:
+            for s in study.train_seeds_of(task, agent):
                 effect = rng.normal(0.0, run_spread)
                 policies.append((f"{agent.name}/s{s}", agent.name, task.name, effect))
         for label, kind, group, effect in policies:
@@ -824,3 +824,87 @@ def test_a_task_evaluated_on_a_subset_of_the_held_out_seeds(tmp_path):
     assert "| regret-a | good | 5/5 trainings |  |" in status
     with pytest.raises(StudyError, match=r"tasks\[0\].evaluation_seeds: \[20\] not among"):
         parse_study(tomllib.loads(text.replace('"10-12"', '"18-20"')))
+
+
+def test_more_training_seeds_for_one_agent_on_one_task(tmp_path):
+    """A task's ``training_seeds`` give an agent there more trainings (where they disagree):
+    planned, counted, pooled and selected for that pair only."""
+    import tomllib
+
+    from agents.study.config import select
+    from agents.study.plan import plan_jobs
+    from agents.study.report import status_markdown
+    from agents.study.statistics import task_rows
+    from agents.study.store import EpisodeStore
+
+    refs = 'references = ["steps_optimum"]'
+    text = FAKE.replace(refs, refs + '\ntraining_seeds = { good = "0-9" }', 1)
+    study = parse_study(tomllib.loads(text))
+    (a, b), (good, poor) = study.tasks, study.agents
+    assert study.train_seeds_of(a, good) == tuple(range(10))
+    assert study.train_seeds_of(a, poor) == study.train_seeds_of(b, good) == (0, 1, 2, 3, 4)
+    assert study.all_train_seeds() == tuple(range(10))
+
+    def planned(part):
+        _, trainings = plan_jobs(part, tmp_path, EpisodeStore(tmp_path / "episodes.jsonl"))
+        return sorted(j.run_dir.split("/")[-3] + "/" + j.run_dir.split("/")[-1] for j in trainings)
+
+    runs = planned(study)
+    assert [r for r in runs if r.startswith("steps-a/good")] == [
+        f"steps-a/good-s{s}" for s in sorted(range(10), key=str)
+    ]
+    assert len(runs) == 10 + 5 + 5 + 5
+    assert planned(select(study, train_seeds=[7])) == ["steps-a/good-s7"]
+    with pytest.raises(StudyError, match=r"training seed\(s\) \[12\] not in the study"):
+        select(study, train_seeds=[12])
+    records, _ = _fake_records(study, np.random.default_rng(2))
+    rows, _ = task_rows(study, a, records)
+    by = {r["policy"]: r for r in rows}
+    assert by["good"]["runs"] == 10 and by["poor"]["runs"] == 5
+    status = status_markdown(study, records)
+    assert "| steps-a | good | 10/10 trainings |  |" in status
+    assert "| steps-b | good | 5/5 trainings |  |" in status
+    # one value for every agent of the task
+    every = parse_study(tomllib.loads(FAKE.replace(refs, refs + "\ntraining_seeds = [3, 4]", 1)))
+    assert [every.train_seeds_of(every.tasks[0], x) for x in every.agents] == [(3, 4)] * 2
+    for bad, message in [
+        ('{ nope = "0-3" }', r"tasks\[0\].training_seeds: unknown key"),
+        ('{ good = "5-1" }', r"tasks\[0\].training_seeds.good"),
+        ("[1, 1]", "distinct seeds"),
+    ]:
+        with pytest.raises(StudyError, match=message):
+            parse_study(tomllib.loads(FAKE.replace(refs, refs + f"\ntraining_seeds = {bad}", 1)))
+    off = FAKE.replace(
+        'observation = "interface"', 'observation = "interface"\ntasks = ["steps-b"]'
+    )
+    with pytest.raises(StudyError, match=r"training_seeds.good: agent 'good' does not train"):
+        parse_study(
+            tomllib.loads(off.replace(refs, refs + '\ntraining_seeds = { good = "0-9" }', 1))
+        )
+
+
+def test_training_disagreement_is_the_paired_t_test_for_two_trainings_and_flags_spread():
+    """With two trainings the F test of the training seed (lattices as blocks) is the paired
+    t test squared; trainings that differ by more than their lattice noise disagree."""
+    import tomllib
+
+    from scipy import stats
+
+    from agents.study.report import trainings_markdown
+    from agents.study.statistics import disagreement_rows, training_disagreement
+
+    rng = np.random.default_rng(0)
+    x = rng.normal(0.0, 1.0, (2, 30)) + rng.normal(0.0, 3.0, 30)  # a shared lattice effect
+    f, p = training_disagreement(x)
+    t = stats.ttest_rel(x[0], x[1])
+    assert f == pytest.approx(t.statistic**2, rel=1e-10) and p == pytest.approx(t.pvalue)
+    assert all(math.isnan(v) for v in training_disagreement(x[:1]))
+    assert training_disagreement(np.array([[1.0, 2.0], [2.0, 3.0]])) == (math.inf, 0.0)
+    study = parse_study(tomllib.loads(FAKE))
+    for spread, disagree in ((0.0, False), (5.0, True)):
+        records, _ = _fake_records(study, np.random.default_rng(3), run_spread=spread)
+        rows = disagreement_rows(study, study.tasks[0], records)
+        assert [(r["agent"], r["runs"]) for r in rows] == [("good", 5), ("poor", 5)]
+        assert [r["disagree"] for r in rows] == [disagree] * 2
+    text = trainings_markdown(study, records)
+    assert "| steps-a | good | 5 | " in text and "| yes |" in text

@@ -94,7 +94,7 @@ def score_matrices(
         scores: dict[str, list[float]] = {}
         for agent in study.agents_of(task):
             runs = []
-            for seed in study.train_seeds:
+            for seed in study.train_seeds_of(task, agent):
                 eps = by_policy.get(f"{agent.name}/s{seed}", {})
                 if len(eps) == len(study.eval_seeds_of(task)):
                     ret = np.mean([episode_return(r, task.reward) for r in eps.values()])

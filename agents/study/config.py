@@ -40,6 +40,7 @@ TASK_KEYS = (
     "hyperparameters",
     "agents",
     "evaluation_seeds",
+    "training_seeds",
 )
 #: Arguments of ``agents.train.train`` that the study sets itself (the rest a config may set;
 #: ``reward`` there is the *training* reward, e.g. a shaped one: the study always reports the
@@ -86,7 +87,10 @@ class Task:
     ``hyperparameters``: training keywords of this task (over the study's defaults);
     ``agent_hyperparameters``: per agent name, keywords of that agent on this task (over
     everything else); ``evaluation_seeds``: the held-out seeds of this task, a subset of the
-    study's (``None``: all of them), for a task whose episodes are too long for all.
+    study's (``None``: all of them), for a task whose episodes are too long for all;
+    ``training_seeds``: per agent name (:data:`EVERY_AGENT` for all of them), the training
+    seeds of that agent on this task instead of the study's, for example more where its
+    trainings disagree.
     """
 
     name: str
@@ -101,6 +105,11 @@ class Task:
     hyperparameters: dict[str, Any] = field(default_factory=dict)
     agent_hyperparameters: dict[str, dict[str, Any]] = field(default_factory=dict)
     evaluation_seeds: tuple[int, ...] | None = None
+    training_seeds: dict[str, tuple[int, ...]] = field(default_factory=dict)
+
+
+#: The key of :attr:`Task.training_seeds` that stands for every agent of the task.
+EVERY_AGENT = "*"
 
 
 @dataclass(frozen=True)
@@ -115,6 +124,8 @@ class Study:
     timesteps: int
     hyperparameters: dict[str, Any]
     zoo: bool = False
+    #: the training seeds a part of the study runs (:func:`select`; ``None``: all)
+    only_seeds: tuple[int, ...] | None = None
 
     def agents_of(self, task: Task) -> tuple[Agent, ...]:
         """The agents that train on ``task``."""
@@ -129,6 +140,25 @@ class Study:
     def eval_seeds_of(self, task: Task) -> tuple[int, ...]:
         """The held-out seeds ``task`` is evaluated on: its own subset, else the study's."""
         return task.evaluation_seeds if task.evaluation_seeds is not None else self.eval_seeds
+
+    def train_seeds_of(self, task: Task, agent: Agent) -> tuple[int, ...]:
+        """Training seeds of ``agent`` on ``task``: the task's for that agent, else the task's
+        for every agent, else the study's ``[training] seeds`` (within :func:`select`'s)."""
+        own = task.training_seeds
+        seeds = own.get(agent.name, own.get(EVERY_AGENT, self.train_seeds))
+        if self.only_seeds is not None:
+            seeds = tuple(s for s in seeds if s in self.only_seeds)
+        return seeds
+
+    def all_train_seeds(self) -> tuple[int, ...]:
+        """Every training seed of the study, in order (the study's, then the tasks' others)."""
+        seen = list(self.train_seeds)
+        for task in self.tasks:
+            for seeds in task.training_seeds.values():
+                seen += [s for s in seeds if s not in seen]
+        if self.only_seeds is not None:
+            seen = [s for s in seen if s in self.only_seeds]
+        return tuple(seen)
 
     def baselines_of(self, task: Task) -> tuple[str, ...]:
         """The task's own baselines (if it names them) or the study's."""
@@ -243,6 +273,18 @@ def _seeds(where: str, value: Any) -> tuple[int, ...]:
     return tuple(seeds)
 
 
+def _training_seeds(
+    where: str, value: Any, agent_names: Sequence[str]
+) -> dict[str, tuple[int, ...]]:
+    """A task's ``training_seeds``: seeds for every agent, or a table of seeds per agent."""
+    if value is None:
+        return {}
+    if not isinstance(value, Mapping):
+        return {EVERY_AGENT: _seeds(where, value)}
+    _check_keys(where, value, agent_names)
+    return {name: _seeds(f"{where}.{name}", seeds) for name, seeds in value.items()}
+
+
 def load_study(path: str | os.PathLike[str]) -> Study:
     """Read and validate a study config; every error names the file and the key."""
     path = Path(path)
@@ -331,6 +373,7 @@ def parse_study(raw: Mapping[str, Any]) -> Study:
                     f"{where}.evaluation_seeds: {outside[:5]} not among evaluation.seeds "
                     "(a task's held-out seeds are a subset of the study's)"
                 )
+        own_train = _training_seeds(f"{where}.training_seeds", t.get("training_seeds"), agent_names)
         tasks.append(
             Task(
                 t["name"],
@@ -345,6 +388,7 @@ def parse_study(raw: Mapping[str, Any]) -> Study:
                 _hyper(f"{where}.hyperparameters", t.get("hyperparameters")),
                 per_agent,
                 own_seeds,
+                own_train,
             )
         )
     task_names = [t.name for t in tasks]
@@ -354,11 +398,13 @@ def parse_study(raw: Mapping[str, Any]) -> Study:
             raise StudyError(f"agents[{i}].tasks: {unknown} not among the tasks {task_names}")
     runs_on = {a.name: a.tasks for a in agents}
     for i, task in enumerate(tasks):
-        for name in task.agent_hyperparameters:
+        named = [(f"agents.{n}", n) for n in task.agent_hyperparameters]
+        named += [(f"training_seeds.{n}", n) for n in task.training_seeds if n != EVERY_AGENT]
+        for key, name in named:
             own = runs_on[name]
             if own is not None and task.name not in own:
                 raise StudyError(
-                    f"tasks[{i}].agents.{name}: agent {name!r} does not train on task "
+                    f"tasks[{i}].{key}: agent {name!r} does not train on task "
                     f"{task.name!r} (its tasks: {list(own)})"
                 )
     zoo = bool(_flag("training.zoo", tr.get("zoo", False)))
@@ -505,10 +551,10 @@ def select(
 
     names = pick("task(s)", tasks, [t.name for t in study.tasks])
     kinds = pick("agent(s)", agents, [a.name for a in study.agents])
-    seeds = pick("training seed(s)", train_seeds, list(study.train_seeds))
+    seeds = pick("training seed(s)", train_seeds, list(study.all_train_seeds()))
     return replace(
         study,
         tasks=tuple(t for t in study.tasks if t.name in names),
         agents=tuple(a for a in study.agents if a.name in kinds),
-        train_seeds=tuple(seeds),
+        only_seeds=None if train_seeds is None else tuple(seeds),
     )

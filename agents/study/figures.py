@@ -22,7 +22,7 @@ def learning_curves(study: Study, task: Task, out: Path) -> dict[str, list[list[
     """
     curves: dict[str, list[list[float]]] = {}
     for agent in study.agents_of(task):
-        for seed in study.train_seeds:
+        for seed in study.train_seeds_of(task, agent):
             run = out / task.name / "train" / f"{agent.name}-s{seed}"
             if not (run / "training.json").is_file():
                 continue  # unfinished (an interrupted training's files are not its curve)
@@ -77,7 +77,11 @@ def _crack_records(
     group = lattice_group(task.config)
     baselines = study.baselines_of(task)
     wanted = list(baselines) + list(task.references)
-    wanted += [f"{a.name}/s{study.train_seeds[0]}" for a in study.agents_of(task)]
+    wanted += [
+        f"{a.name}/s{study.train_seeds_of(task, a)[0]}"
+        for a in study.agents_of(task)
+        if study.train_seeds_of(task, a)
+    ]
     found = {}
     for r in records:
         if r["seed"] == seed and r["policy"] in wanted:

@@ -49,8 +49,10 @@ def plan_jobs(study: Study, out: Path, store: EpisodeStore) -> tuple[list[Any], 
     # the sum of their priorities
     pairs = [(t, a) for t in study.tasks for a in study.agents_of(t)]
     levels = sorted({t.priority + a.priority for t, a in pairs})
-    for level, seed in [(lv, s) for lv in levels for s in study.train_seeds]:
+    for level, seed in [(lv, s) for lv in levels for s in study.all_train_seeds()]:
         for task, agent in [(t, a) for t, a in pairs if t.priority + a.priority == level]:
+            if seed not in study.train_seeds_of(task, agent):
+                continue
             run = out / task.name / "train" / f"{agent.name}-s{seed}"
             label = f"{agent.name}/s{seed}"
             seeds = store.missing(task.name, label, study.eval_seeds_of(task))

@@ -13,7 +13,7 @@ from agents.compare import COLUMNS, has_matplotlib
 from agents.study.config import EXTREMAL, Study
 from agents.study.figures import _crack_records, learning_curves, save_curves
 from agents.study.jobs import _plain
-from agents.study.statistics import task_rows
+from agents.study.statistics import DISAGREE_P, disagreement_rows, task_rows
 from agents.study.targets import geometry_markdown, targets_markdown
 from qbm_env.files import atomic_write, copy_file, fill_marked_block
 
@@ -132,6 +132,7 @@ def write_report(
         "costs": costs_markdown(costs),
         "targets": targets_markdown(study, summary, records),
         "status": status_markdown(study, records),
+        "trainings": trainings_markdown(study, records),
         "geometry": geometry_markdown(study, summary),
     }
     blocks["summary"] = summary_markdown(study, summary)
@@ -146,7 +147,7 @@ def write_report(
 
 def _learned_names(study: Study) -> set[str]:
     return {a.name for a in study.agents} | {
-        f"{a.name}/s{s}" for a in study.agents for s in study.train_seeds
+        f"{a.name}/s{s}" for a in study.agents for s in study.all_train_seeds()
     }
 
 
@@ -167,7 +168,7 @@ def headline_rows(study: Study, task_summary: Mapping[str, Any]) -> list[dict[st
             else:
                 picked += [
                     by[f"{agent.name}/s{s}"]
-                    for s in study.train_seeds
+                    for s in study.all_train_seeds()
                     if f"{agent.name}/s{s}" in by
                 ]
         for row in picked:
@@ -265,16 +266,12 @@ def status_markdown(study: Study, records: Sequence[dict[str, Any]]) -> str:
             if left:
                 left_any.append(f"{task.name}: {spec}")
         for agent in study.agents_of(task):
-            done = [
-                s
-                for s in study.train_seeds
-                if len(by_policy.get(f"{agent.name}/s{s}", {})) == total
-            ]
-            missing = [s for s in study.train_seeds if s not in done]
+            wanted = study.train_seeds_of(task, agent)
+            done = [s for s in wanted if len(by_policy.get(f"{agent.name}/s{s}", {})) == total]
+            missing = [s for s in wanted if s not in done]
             left = "seeds " + ", ".join(map(str, missing)) if missing else ""
             out.append(
-                f"| {task.name} | {agent.name} | {len(done)}/{len(study.train_seeds)} trainings "
-                f"| {left} |"
+                f"| {task.name} | {agent.name} | {len(done)}/{len(wanted)} trainings | {left} |"
             )
             if missing:
                 left_any.append(f"{task.name}: {agent.name} ({left})")
@@ -286,6 +283,29 @@ def status_markdown(study: Study, records: Sequence[dict[str, Any]]) -> str:
         )
     else:
         out.append("Everything the config asks for has run.")
+    return "\n".join(out) + "\n"
+
+
+def trainings_markdown(study: Study, records: Sequence[dict[str, Any]]) -> str:
+    """Whether each agent's trainings on a task disagree (the seeds a row needs)."""
+    out = [
+        "*per task and agent, the complete trainings, the range of their mean returns on the "
+        "held-out lattices, and the F test of the training seed with the lattices as blocks "
+        f"(two-way ANOVA without replication); disagree: p < {DISAGREE_P:g}*",
+        "",
+        "| task | agent | trainings | mean returns | F | p | disagree |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for task in study.tasks:
+        for row in disagreement_rows(study, task, records):
+            digits = 3 if max(abs(row["low"]), abs(row["high"])) < 10 else 1
+            span = f"{row['low']:.{digits}f} to {row['high']:.{digits}f}"
+            f = "n/a" if math.isnan(row["F"]) else f"{row['F']:.3g}"
+            p = "n/a" if math.isnan(row["p"]) else f"{row['p']:.2g}"
+            out.append(
+                f"| {task.name} | {row['agent']} | {row['runs']} | {span} | {f} | {p} "
+                f"| {'yes' if row['disagree'] else 'no'} |"
+            )
     return "\n".join(out) + "\n"
 
 
@@ -367,7 +387,16 @@ def _aggregate_block(
 
 
 #: The docs page's generated blocks besides the report: ``<!-- rl-study-NAME:start -->``.
-BLOCKS = ("status", "headline", "aggregate", "costs", "summary", "targets", "geometry")
+BLOCKS = (
+    "status",
+    "headline",
+    "aggregate",
+    "costs",
+    "summary",
+    "targets",
+    "geometry",
+    "trainings",
+)
 
 
 def write_docs(out: Path, docs: Path) -> list[Path]:

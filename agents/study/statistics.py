@@ -59,9 +59,9 @@ def policy_episodes(
     agents = study.agents_of(task)
     order = list(baselines) + list(task.references)
     for agent in agents:
-        order += [f"{agent.name}/s{s}" for s in study.train_seeds] + [agent.name]
+        order += [f"{agent.name}/s{s}" for s in study.train_seeds_of(task, agent)] + [agent.name]
     for agent in agents:
-        runs = [by_policy.get(f"{agent.name}/s{s}", {}) for s in study.train_seeds]
+        runs = [by_policy.get(f"{agent.name}/s{s}", {}) for s in study.train_seeds_of(task, agent)]
         if sum(bool(run) for run in runs) > 1:
             pooled: dict[int, list[dict[str, Any]]] = {}
             for run in runs:
@@ -78,7 +78,7 @@ def task_rows(
     by_policy, order = policy_episodes(study, task, records)
     extremal = by_policy.get(EXTREMAL, {})
     learned = {a.name for a in study.agents} | {
-        f"{a.name}/s{s}" for a in study.agents for s in study.train_seeds
+        f"{a.name}/s{s}" for a in study.agents for s in study.all_train_seeds()
     }
     best = best_fixed_policy(by_policy, [n for n in order if n not in learned], task.reward)
     rows = []
@@ -225,3 +225,66 @@ def _value(rec: Mapping[str, Any], key: str, reward: str) -> float | None:
     vals = [metric_value(r, key, reward) for r in recs]
     vals = [float(v) for v in vals if v is not None and math.isfinite(float(v))]
     return float(np.mean(vals)) if vals else None
+
+
+#: Level below which a task's trainings of an agent are said to disagree
+#: (:func:`training_disagreement`): such rows get more training seeds in the config.
+DISAGREE_P = 0.01
+
+
+def training_disagreement(returns: np.ndarray) -> tuple[float, float]:
+    """F statistic and p-value of the training seed's effect on the return.
+
+    ``returns`` is ``(trainings, lattices)``: every training played on the same held-out
+    lattices. The two-way analysis of variance without replication (lattices as blocks,
+    which removes the lattice-to-lattice spread that all trainings share) tests whether the
+    trainings' means differ by more than their lattice noise allows; a small p says the
+    trainings disagree, so the pooled row needs more of them. ``(nan, nan)`` with fewer
+    than two trainings or lattices; ``(inf, 0)`` if they differ without any noise.
+    """
+    from scipy import stats
+
+    x = np.asarray(returns, dtype=float)
+    k, n = x.shape
+    if k < 2 or n < 2:
+        return math.nan, math.nan
+    grand = x.mean()
+    between = n * ((x.mean(axis=1) - grand) ** 2).sum() / (k - 1)
+    residual = x - x.mean(axis=1, keepdims=True) - x.mean(axis=0, keepdims=True) + grand
+    noise = (residual**2).sum() / ((k - 1) * (n - 1))
+    scale = max(1.0, float(np.abs(x).max()))
+    if noise <= 1e-24 * scale**2:
+        return (math.inf, 0.0) if between > 1e-24 * scale**2 else (math.nan, math.nan)
+    f = float(between / noise)
+    return f, float(stats.f.sf(f, k - 1, (k - 1) * (n - 1)))
+
+
+def disagreement_rows(
+    study: Study, task: Task, records: Sequence[dict[str, Any]]
+) -> list[dict[str, Any]]:
+    """Per agent of ``task`` with two or more complete trainings: their count, the range of
+    their mean returns, and :func:`training_disagreement` on the held-out lattices."""
+    by_policy, _ = policy_episodes(study, task, records)
+    seeds = study.eval_seeds_of(task)
+    out = []
+    for agent in study.agents_of(task):
+        runs = [by_policy.get(f"{agent.name}/s{s}", {}) for s in study.train_seeds_of(task, agent)]
+        runs = [r for r in runs if len(r) == len(seeds)]
+        if len(runs) < 2:
+            continue
+        x = np.array([[episode_return(run[s], task.reward) for s in seeds] for run in runs])
+        f, p = training_disagreement(x)
+        means = x.mean(axis=1)
+        out.append(
+            {
+                "task": task.name,
+                "agent": agent.name,
+                "runs": len(runs),
+                "low": float(means.min()),
+                "high": float(means.max()),
+                "F": f,
+                "p": p,
+                "disagree": bool(p < DISAGREE_P),
+            }
+        )
+    return out
