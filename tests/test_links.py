@@ -226,10 +226,12 @@ COMMANDS = [
             "trials.json",
             "trials.csv",
             "best.json",
+            "sampler.pkl",
             "trial_000/model.zip",
             "trial_000/training.json",
         ),
-        kept_if_live=("trial_000/*",),  # a resumed search finds its trial done
+        # a resumed search finds its trial done (and reads the sampler it pickled)
+        kept_if_live=("trial_000/*", "sampler.pkl"),
         main=_tune_main,
         marks=(
             pytest.mark.skipif(
