@@ -90,27 +90,6 @@ GAE_LAMBDA = 0.95
 CLIP_RANGE = 0.2
 
 
-def check_discount(name: str, value: float, low_open: bool) -> float:
-    """``value`` as a float in ``(0, 1]`` (``low_open``) or ``[0, 1]``; ``ValueError`` otherwise."""
-    ok = (
-        not isinstance(value, bool)
-        and isinstance(value, int | float)
-        and math.isfinite(value)
-        and (0 < value <= 1 if low_open else 0 <= value <= 1)
-    )
-    if not ok:
-        interval = "(0, 1]" if low_open else "[0, 1]"
-        raise ValueError(f"{name}={value!r}: must be a number in {interval}")
-    return float(value)
-
-
-def check_clip_range(value: float) -> float:
-    """``value`` as a float > 0; ``ValueError`` otherwise."""
-    if isinstance(value, bool) or not isinstance(value, int | float) or not 0 < value < math.inf:
-        raise ValueError(f"clip_range={value!r}: must be a number > 0")
-    return float(value)
-
-
 def resolve_task(
     env_id: str | None, config: QBMConfig, reward: str | None
 ) -> tuple[QBMConfig, str, float]:
@@ -197,7 +176,7 @@ def check_training(
     hidden: int,
 ) -> None:
     """Check the options of :func:`train` before anything is made (``gamma``, ``gae_lambda``,
-    the task and the reward are checked by :func:`check_discount` and :func:`resolve_task`).
+    the task and the reward are checked by :func:`agents.checks.number` and :func:`resolve_task`).
 
     Raises ``ValueError`` naming the first bad option (see :mod:`agents.checks`); the env
     options are checked by building the env once (no episode is run).
@@ -264,9 +243,9 @@ def make_model(
     ``(0, 1]``) and ``gae_lambda`` (in ``[0, 1]``) are PPO's discount and GAE parameter;
     ``clip_range`` (> 0) bounds the policy ratio of an update.
     """
-    gamma = check_discount("gamma", gamma, low_open=True)
-    gae_lambda = check_discount("gae_lambda", gae_lambda, low_open=False)
-    clip_range = check_clip_range(clip_range)
+    gamma = checks.number("gamma", gamma, 0.0, 1.0, low_open=True)
+    gae_lambda = checks.number("gae_lambda", gae_lambda, 0.0, 1.0)
+    clip_range = checks.number("clip_range", clip_range, 0.0, low_open=True)
     policy = resolve_policy(algo, observation, policy)
     policy_kwargs: dict[str, Any] = {"net_arch": list(net_arch)}
     policy_class: Any
@@ -376,9 +355,9 @@ def train(
     ``hyperparameters_source`` says in ``training.json`` where the hyperparameters came from
     (``qbm train``: the tuned entry of :mod:`agents.zoo`, the defaults, the command line).
     """
-    gamma = check_discount("gamma", gamma, low_open=True)
-    gae_lambda = check_discount("gae_lambda", gae_lambda, low_open=False)
-    clip_range = check_clip_range(clip_range)
+    gamma = checks.number("gamma", gamma, 0.0, 1.0, low_open=True)
+    gae_lambda = checks.number("gae_lambda", gae_lambda, 0.0, 1.0)
+    clip_range = checks.number("clip_range", clip_range, 0.0, low_open=True)
     config, reward, reported_gamma = resolve_task(env_id, config, reward)
     weights = {k: w for k, w in reward_weights(reward).items() if w != 0}
     if shaping:

@@ -562,9 +562,9 @@ def test_train_optimises_the_reported_discount_and_records_the_objective(tmp_pat
 @pytest.mark.parametrize(
     ("options", "message"),
     [
-        ({"gamma": 0.0}, "gamma=0.0: must be a number in (0, 1]"),
+        ({"gamma": 0.0}, "gamma=0.0: must be a finite number > 0 and <= 1"),
         ({"gamma": 1.5}, "gamma=1.5"),
-        ({"gae_lambda": -0.1}, "gae_lambda=-0.1: must be a number in [0, 1]"),
+        ({"gae_lambda": -0.1}, "gae_lambda=-0.1: must be a finite number >= 0 and <= 1"),
         ({"shaping": True}, "reward='regret' has no strength term"),
         ({"env_id": "QBM-Nope-v0"}, "env_id='QBM-Nope-v0': must be one of"),
         ({"env_id": "QBM-Steps-32x32-v0", "reward": "strength"}, "fixes reward='steps'"),

@@ -540,6 +540,12 @@ def test_normalised_scores_and_the_rliable_aggregate():
     assert tasks == ["steps-a", "steps-b"]
     assert scales["steps-a"]["low_policy"] == "random"
     assert scales["steps-a"]["high_policy"] == "steps_optimum"
+    # without a reference, the task's best baseline is its reference answer
+    bare = parse_study(tomllib.loads(FAKE.replace('references = ["steps_optimum"]', "", 1)))
+    assert score_matrices(bare, records)[2]["steps-a"]["high_policy"] == "extremal"
+    better = [dict(r, components={**r["components"], "step": r["components"]["step"] + 50})
+              if r["policy"] == "random" else r for r in records]  # fmt: skip
+    assert score_matrices(bare, better)[2]["steps-a"]["high_policy"] == "random"
     assert scores["good"].shape == (5, 2) and scores["extremal"].shape == (1, 2)
     # 0 = random, 1 = the reference answer: good sits near (-9 + 60) / (-8 + 60)
     assert np.allclose(scores["good"], 51 / 52, atol=0.05)

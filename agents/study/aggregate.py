@@ -63,7 +63,12 @@ def task_scale(
         means = {b: mean_return(b) for b in baselines}
         finite = {b: m for b, m in means.items() if math.isfinite(m)}
         low_name = min(finite, key=finite.__getitem__) if finite else baselines[0]
+    # the reference answer: the task's first reference, else its best fixed policy (extremal
+    # on regret, whose optimum it is; smallest_threshold on a strength task without one)
     high_name = task.references[0] if task.references else EXTREMAL
+    if not task.references:
+        fixed = [b for b in baselines if math.isfinite(mean_return(b))]
+        high_name = max(fixed, key=mean_return) if fixed else EXTREMAL
     return mean_return(low_name), mean_return(high_name), low_name, high_name
 
 
