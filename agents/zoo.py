@@ -63,6 +63,21 @@ TUNED: dict[str, dict[str, dict[str, Any]]] = {
             "gae_lambda": 0.9,
         }
     },
+    # docs/tuning/steps64.json: 3 trials of 1e4 env steps, each warm-started from 32
+    # episodes of steps_optimum; trial 1 (a small step and clip, 10 passes, gae_lambda 1)
+    # -127.4 on the validation lattices against -138.4 for the defaults (the optimum: -127)
+    "QBM-Steps-64x64-v0": {
+        "maskable_ppo": {
+            "warm_start": "steps_optimum",
+            "warm_start_episodes": 32,
+            "learning_rate": 1.8316240381848904e-4,
+            "clip_range": 0.05,
+            "n_epochs": 10,
+            "ent_coef": 1e-4,
+            "n_steps": 64,
+            "gae_lambda": 1.0,
+        }
+    },
     # docs/tuning/steps32.json: 12 trials of 2e4 env steps; the defaults (trial 0, -70.0 on
     # the validation lattices) beat every searched trial (the next best -71.0), so
     # QBM-Steps-32x32-v0 trains with train()'s defaults and has no entry.

@@ -194,3 +194,26 @@ def test_a_resumed_search_draws_what_an_uninterrupted_one_draws(tmp_path, monkey
     (tmp_path / "parts" / "sampler.pkl").unlink()
     with pytest.raises(ValueError, match="without the sampler's state"):
         tune("QBM-v0", tmp_path / "parts", trials=7, **run)
+
+
+def test_every_tuned_entry_is_the_best_trial_of_a_recorded_search():
+    """agents.zoo.TUNED holds what a search in docs/tuning found, not hand-typed values."""
+    from pathlib import Path
+
+    from agents.zoo import TUNED
+
+    records = [
+        json.loads(p.read_text())
+        for p in sorted((Path(__file__).parents[1] / "docs" / "tuning").glob("*.json"))
+    ]
+    for env_id, per_algo in TUNED.items():
+        for algo, entry in per_algo.items():
+            found = []
+            for rec in records:
+                fixed = {k: v for k, v in rec["fixed"].items() if k not in ("algo", "n_envs")}
+                done = [t for t in rec["trials"] if t["state"] == "COMPLETE"]
+                if rec["env_id"] != env_id or rec["fixed"]["algo"] != algo or not done:
+                    continue
+                best = max(done, key=lambda t: t["value"])
+                found.append(entry == {**fixed, **best["params"]})
+            assert any(found), f"{env_id} {algo}: no search in docs/tuning found {entry}"
