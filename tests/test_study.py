@@ -248,6 +248,8 @@ def test_study_config_errors_name_the_key(tmp_path):
         (lambda r: r["evaluation"].update(baselines=["extremal", "nobody"]), "nobody"),
         (lambda r: r["agents"][0].update(algo="dqn"), r"agents\[0\].algo='dqn'"),
         (lambda r: r["training"].update(timesteps=0), "training.timesteps=0"),
+        (lambda r: r["training"].update(seeds=[0, -1]), "training.seeds=-1: must be an integer"),
+        (lambda r: r["training"].update(seeds=[2**32]), "training.seeds=4294967296"),
         (lambda r: r["tasks"][0]["model"].update(width=2), r"tasks\[0\].model"),
     ]:
         bad = tomllib.loads(TINY)
@@ -877,6 +879,7 @@ def test_more_training_seeds_for_one_agent_on_one_task(tmp_path):
         ('{ nope = "0-3" }', r"tasks\[0\].training_seeds: unknown key"),
         ('{ good = "5-1" }', r"tasks\[0\].training_seeds.good"),
         ("[1, 1]", "distinct seeds"),
+        ("[-1]", r"tasks\[0\].training_seeds=-1: must be an integer in 0"),
     ]:
         with pytest.raises(StudyError, match=message):
             parse_study(tomllib.loads(FAKE.replace(refs, refs + f"\ntraining_seeds = {bad}", 1)))

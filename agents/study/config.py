@@ -280,9 +280,22 @@ def _training_seeds(
     if value is None:
         return {}
     if not isinstance(value, Mapping):
-        return {EVERY_AGENT: _seeds(where, value)}
+        return {EVERY_AGENT: _train_seeds(where, value)}
     _check_keys(where, value, agent_names)
-    return {name: _seeds(f"{where}.{name}", seeds) for name, seeds in value.items()}
+    return {name: _train_seeds(f"{where}.{name}", seeds) for name, seeds in value.items()}
+
+
+def _train_seeds(where: str, value: Any) -> tuple[int, ...]:
+    """Training seeds: distinct, each a seed numpy and torch take (``0 .. 2**32 - 1``)."""
+    from agents import checks
+
+    seeds = _seeds(where, value)
+    for s in seeds:
+        try:
+            checks.seed(where, s)
+        except ValueError as exc:
+            raise StudyError(str(exc)) from None
+    return seeds
 
 
 def load_study(path: str | os.PathLike[str]) -> Study:
@@ -311,7 +324,7 @@ def parse_study(raw: Mapping[str, Any]) -> Study:
     _check_keys("[evaluation]", ev, EVALUATION_KEYS)
     _check_keys("[training]", tr, TRAINING_KEYS)
     eval_seeds = _seeds("evaluation.seeds", ev.get("seeds"))
-    train_seeds = _seeds("training.seeds", tr.get("seeds"))
+    train_seeds = _train_seeds("training.seeds", tr.get("seeds"))
     baselines = _baselines("evaluation.baselines", ev.get("baselines", [EXTREMAL]))
     timesteps = _positive("training.timesteps", tr.get("timesteps"))
     hyper = _hyper("training.hyperparameters", tr.get("hyperparameters"))
