@@ -63,6 +63,22 @@ TUNED: dict[str, dict[str, dict[str, Any]]] = {
             "gae_lambda": 0.9,
         }
     },
+    # docs/tuning/strength64.json: 3 trials of 1e4 env steps at the study's settings (warm
+    # start from smallest_threshold, shaped reward); trial 2 (a large step, small clip,
+    # 4x longer rollouts) 1.978 on 3 validation lattices against 1.851 for the defaults
+    # (the teacher: 1.881)
+    "QBM-Strength-64x64-v0": {
+        "maskable_ppo": {
+            "warm_start": "smallest_threshold",
+            "shaping": True,
+            "learning_rate": 0.0017857890669823377,
+            "clip_range": 0.05,
+            "n_epochs": 5,
+            "ent_coef": 1e-3,
+            "n_steps": 256,
+            "gae_lambda": 0.98,
+        }
+    },
     # docs/tuning/steps64.json: 3 trials of 1e4 env steps, each warm-started from 32
     # episodes of steps_optimum; trial 1 (a small step and clip, 10 passes, gae_lambda 1)
     # -127.4 on the validation lattices against -138.4 for the defaults (the optimum: -127)
