@@ -116,14 +116,14 @@ def score_matrices(
     tasks = [t.name for t in study.tasks if t.name in per_task]
     if not tasks:
         return {}, [], scales
-    runs = min(len(v) for t in tasks for k, v in per_task[t].items() if k != EXTREMAL)
+    n_runs = min(len(v) for t in tasks for k, v in per_task[t].items() if k != EXTREMAL)
     out = {}
     for a in study.agents:
         if any(a.name in per_task[t] for t in tasks):
             out[a.name] = np.array(
                 [
-                    [per_task[t].get(a.name, [math.nan] * runs)[r] for t in tasks]
-                    for r in range(runs)
+                    [per_task[t].get(a.name, [math.nan] * n_runs)[r] for t in tasks]
+                    for r in range(n_runs)
                 ]
             )
     if all(EXTREMAL in per_task[t] for t in tasks):

@@ -471,7 +471,7 @@ def check_envs(study: Study) -> None:
     from qbm_env.envs.qbm import QBMEnv
 
     for task in study.tasks:
-        uses = [("baselines", {})]
+        uses: list[tuple[str, dict[str, Any]]] = [("baselines", {})]
         for agent in study.agents_of(task):
             hyper = study.hyperparameters_of(task, agent)
             options = env_options_for(

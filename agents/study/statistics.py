@@ -107,7 +107,8 @@ def task_rows(
         # the optimality gap (or the gap to the planner, or to the best fixed policy): the
         # return minus the reference's on the same seeds, by the same method as the rest
         for spec in dict.fromkeys([*task.references, "best"]):
-            ref_eps = by_policy.get(best if spec == "best" else spec, {})
+            ref = best if spec == "best" else spec
+            ref_eps = by_policy.get(ref, {}) if ref is not None else {}
             if pooled_rows:
                 g, ghalf, gn = run_mean_ci(_run_matrix(eps, "return", task.reward, ref_eps))
             else:

@@ -28,9 +28,9 @@ class EpisodeStore:
             try:
                 text = raw.decode("utf-8")
             except UnicodeDecodeError as exc:
-                line = raw[: exc.start].count(b"\n") + 1
+                at = raw[: exc.start].count(b"\n") + 1
                 raise StudyError(
-                    f"{path}: line {line} is not UTF-8 text (byte {exc.start}): not an episode "
+                    f"{path}: line {at} is not UTF-8 text (byte {exc.start}): not an episode "
                     "record; move the file away to start the episodes afresh"
                 ) from None
             complete = text[: text.rfind("\n") + 1]
