@@ -366,15 +366,9 @@ def train(
                 f"shaping=True shapes the strength reward; reward={reward!r} has no strength term"
             )
         weights["strength_shaping"] = 1.0
-    checks.integer("warm_start_episodes", warm_start_episodes, 1)  # given alone too
-    if warm_start is not None:
-        from agents.policies import make_policy
+    from agents.warmstart import check_warm_start
 
-        make_policy(warm_start)  # an unknown name fails before anything is built
-    if warm_start_scale is not None:
-        from agents.warmstart import check_scale
-
-        check_scale(warm_start, warm_start_scale)
+    check_warm_start(warm_start, warm_start_episodes, warm_start_scale)
     env_options = env_options_for(algo, observation, reward, capacity, k)
     if shaping:
         env_options["reward"] = weights

@@ -323,10 +323,8 @@ def tune(
     (or ``"QBM-v0"``: ``config`` as given, with ``fixed["reward"]``). Trial ``i`` trains with
     seed ``seed``; the sampler is seeded with ``seed`` too.
     """
-    from agents import checks
-    from agents.policies import make_policy
     from agents.train import env_options_for, resolve_task, train
-    from agents.warmstart import check_scale
+    from agents.warmstart import check_warm_start
     from qbm_env.envs.rewards import reward_weights
 
     optuna = _optuna()
@@ -343,12 +341,9 @@ def tune(
     # what train() would refuse at the first trial is refused before the folder is made
     if fixed.get("shaping") and not reward_weights(reward).get("strength"):
         raise ValueError(f"shaping: the task's reward {reward!r} has no strength term to shape")
-    if fixed.get("warm_start") is not None:
-        make_policy(fixed["warm_start"])
-    if "warm_start_episodes" in fixed:
-        checks.integer("warm_start_episodes", fixed["warm_start_episodes"], 1)
-    if "warm_start_scale" in fixed:
-        check_scale(fixed.get("warm_start"), fixed["warm_start_scale"])
+    check_warm_start(
+        fixed.get("warm_start"), fixed.get("warm_start_episodes"), fixed.get("warm_start_scale")
+    )
     env_options = env_options_for(
         fixed["algo"],
         fixed.get("observation"),

@@ -65,6 +65,19 @@ def check_scale(spec: str | None, scale: Any) -> float:
     return value
 
 
+def check_warm_start(spec: str | None, episodes: Any = None, scale: Any = None) -> None:
+    """Refuse a warm start :func:`warm_start_model` could not play, before anything is built:
+    an unknown baseline, ``episodes`` below 1 (checked even without ``spec``, as
+    :func:`agents.train.train` takes it), a ``scale`` that is not a number > 0 or names no
+    closed form (``None``: not given)."""
+    if episodes is not None:
+        checks.integer("warm_start_episodes", episodes, 1)
+    if spec is not None:
+        make_policy(spec)
+    if scale is not None:
+        check_scale(spec, scale)
+
+
 def set_linear_rule(model: Any, spec: str, scale: float = SCALE) -> bool:
     """Write baseline ``spec`` into a SlotPolicy as its closed form; False if it has none.
 

@@ -13,7 +13,7 @@ from agents.compare import COLUMNS, has_matplotlib
 from agents.study.config import EXTREMAL, Study
 from agents.study.figures import _crack_records, learning_curves, save_curves
 from agents.study.jobs import _plain
-from agents.study.statistics import DISAGREE_P, disagreement_rows, task_rows
+from agents.study.statistics import DISAGREE_P, disagreement_rows, learned_names, task_rows
 from agents.study.targets import geometry_markdown, targets_markdown
 from qbm_env.files import atomic_write, copy_file, fill_marked_block
 
@@ -143,12 +143,6 @@ def write_report(
         fh.write(json.dumps(_plain(summary), indent=1) + "\n")
     log(f"agents.study: wrote {out}/report.md, summary.json and the task folders")
     return summary
-
-
-def _learned_names(study: Study) -> set[str]:
-    return {a.name for a in study.agents} | {
-        f"{a.name}/s{s}" for a in study.agents for s in study.all_train_seeds()
-    }
 
 
 def headline_rows(study: Study, task_summary: Mapping[str, Any]) -> list[dict[str, Any]]:
@@ -312,7 +306,7 @@ def trainings_markdown(study: Study, records: Sequence[dict[str, Any]]) -> str:
 def summary_markdown(study: Study, summary: Mapping[str, Any]) -> str:
     """One generated sentence per task: its best agent against its best fixed policy."""
     out = []
-    learned = _learned_names(study)
+    learned = learned_names(study)
     for task in study.tasks:
         rows = summary["tasks"].get(task.name, {}).get("rows", [])
         agents = [

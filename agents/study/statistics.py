@@ -71,15 +71,20 @@ def policy_episodes(
     return by_policy, order
 
 
+def learned_names(study: Study) -> set[str]:
+    """The policy names of the learned rows: each agent pooled and each of its trainings."""
+    return {a.name for a in study.agents} | {
+        f"{a.name}/s{s}" for a in study.agents for s in study.all_train_seeds()
+    }
+
+
 def task_rows(
     study: Study, task: Task, records: Sequence[dict[str, Any]]
 ) -> tuple[list[dict[str, Any]], str]:
     """Rows of a task's table (every policy and the pooled agents) and the D_f fit range."""
     by_policy, order = policy_episodes(study, task, records)
     extremal = by_policy.get(EXTREMAL, {})
-    learned = {a.name for a in study.agents} | {
-        f"{a.name}/s{s}" for a in study.agents for s in study.all_train_seeds()
-    }
+    learned = learned_names(study)
     best = best_fixed_policy(by_policy, [n for n in order if n not in learned], task.reward)
     rows = []
     ranges = set()
@@ -269,18 +274,20 @@ def disagreement_rows(
     seeds = study.eval_seeds_of(task)
     out = []
     for agent in study.agents_of(task):
-        runs = [by_policy.get(f"{agent.name}/s{s}", {}) for s in study.train_seeds_of(task, agent)]
-        runs = [r for r in runs if len(r) == len(seeds)]
-        if len(runs) < 2:
+        pooled = by_policy.get(agent.name, {})
+        if len(pooled) != len(seeds):
+            continue  # no training has played every held-out lattice
+        x = _run_matrix(pooled, "return", task.reward)
+        x = x[~np.isnan(x).any(axis=1)]  # the complete trainings
+        if len(x) < 2:
             continue
-        x = np.array([[episode_return(run[s], task.reward) for s in seeds] for run in runs])
         f, p = training_disagreement(x)
         means = x.mean(axis=1)
         out.append(
             {
                 "task": task.name,
                 "agent": agent.name,
-                "runs": len(runs),
+                "runs": len(x),
                 "low": float(means.min()),
                 "high": float(means.max()),
                 "F": f,
